@@ -1,0 +1,163 @@
+"""h(f), the frontier heuristic of the paper's algorithm "Instantiating LFG" (DESIGN section 5).
+
+For each frontier f with nearest object cluster c: h(f) = w_pos pos(c) - w_neg neg(c) - dist(f, p)
+when c lies within delta of f, else -dist(f, p); the planner goes to argmax h. dist(f, p) is the
+geodesic distance from the agent p to the nearest reachable cell of f (pathing.DistanceField);
+the cluster association uses straight-line distance from that cell to the cluster centre, as the
+paper's getClosestCluster does. With no clusters, or clusters the LLM has not scored yet (pos =
+neg = NaN, counted as 0), argmax h is the nearest frontier: plain frontier-based exploration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.planner.pathing import DistanceField
+from shared.geometry import GridSpec
+
+W_POS = 300.0  # paper, "Instantiating LFG"
+W_NEG = 150.0
+DELTA_M = 2.0
+
+
+class ScoringInputError(ValueError):
+    """Frontier or cluster arrays that do not fit the scoring contract."""
+
+
+@dataclass(frozen=True)
+class ScoringParams:
+    """Weights of the language scores and the cluster association radius delta (paper's values)."""
+
+    w_pos: float = W_POS
+    w_neg: float = W_NEG
+    delta_m: float = DELTA_M
+
+
+@dataclass(frozen=True)
+class FrontierChoice:
+    """The argmax of h over the frontiers, with every frontier's h for logging and plots.
+
+    index: position of the chosen frontier in the input list; target_cell: its reachable cell
+    nearest the agent (the subgoal); dist_m: geodesic distance to it; cluster_index: the cluster
+    whose scores entered its h (nearest centre within delta), -1 if none; h, frontier_dist_m:
+    per frontier, -inf / inf for frontiers with no reachable cell; target_cells: per frontier
+    [F, 2], (-1, -1) where unreachable.
+    """
+
+    index: int
+    target_cell: tuple[int, int]
+    dist_m: float
+    cluster_index: int
+    h: np.ndarray
+    frontier_dist_m: np.ndarray
+    target_cells: np.ndarray
+
+
+def frontier_score(dist_m: float, pos: float, neg: float, cluster_dist_m: float,
+                   w_pos: float = W_POS, w_neg: float = W_NEG, delta_m: float = DELTA_M) -> float:
+    """h(f) of the paper's 'Instantiating LFG' algorithm: language scores count only near a cluster."""
+    if cluster_dist_m < delta_m:
+        return w_pos * pos - w_neg * neg - dist_m
+    return -dist_m
+
+
+def frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
+                    params: ScoringParams = ScoringParams()) -> np.ndarray:
+    """frontier_score over arrays of frontiers; NaN pos/neg (cluster not scored yet) count as 0."""
+    dist_m = np.asarray(dist_m, dtype=np.float64)
+    language = params.w_pos * np.nan_to_num(np.asarray(pos, dtype=np.float64), nan=0.0) \
+        - params.w_neg * np.nan_to_num(np.asarray(neg, dtype=np.float64), nan=0.0)
+    near = np.asarray(cluster_dist_m, dtype=np.float64) < params.delta_m
+    return np.where(near, language, 0.0) - dist_m
+
+
+def choose_frontier(
+    frontier_cells: list[np.ndarray],
+    field: DistanceField,
+    spec: GridSpec,
+    cluster_centers_xy: np.ndarray,
+    cluster_pos: np.ndarray,
+    cluster_neg: np.ndarray,
+    params: ScoringParams = ScoringParams(),
+) -> FrontierChoice | None:
+    """argmax_f h(f) (paper, "Instantiating LFG"); None when no frontier has a reachable cell.
+
+    Ties go to the lower frontier index, and within a frontier to its first cell, so the choice is
+    deterministic. Every frontier is scored in one vectorised pass over all frontier cells.
+    """
+    centers, pos, neg = _check_clusters(cluster_centers_xy, cluster_pos, cluster_neg)
+    n_frontiers = len(frontier_cells)
+    if n_frontiers == 0:
+        return None
+    cells, owner = _stack_frontiers(frontier_cells)
+    cell_dist = field.distance_at(cells[:, 0], cells[:, 1])
+
+    # Per frontier, its cell nearest the agent: sort by (frontier, distance), stable on cell order.
+    order = np.lexsort((cell_dist, owner))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = owner[order][1:] != owner[order][:-1]
+    best_cell = order[first]
+    frontier_dist = np.full(n_frontiers, np.inf)
+    frontier_dist[owner[best_cell]] = cell_dist[best_cell]
+    reachable = np.isfinite(frontier_dist)
+    if not reachable.any():
+        return None
+    target_cells = np.full((n_frontiers, 2), -1, dtype=np.int64)
+    target_cells[owner[best_cell]] = cells[best_cell]
+    target_cells[~reachable] = -1
+
+    # getClosestCluster: straight-line from each frontier's target cell to the cluster centres.
+    nearest = np.full(n_frontiers, -1, dtype=np.int64)
+    cluster_dist = np.full(n_frontiers, np.inf)
+    frontier_pos = np.zeros(n_frontiers)
+    frontier_neg = np.zeros(n_frontiers)
+    if len(centers):
+        target_x, target_y = spec.cell_to_world(target_cells[:, 0], target_cells[:, 1])
+        gap2 = (target_x[:, None] - centers[None, :, 0]) ** 2 + (target_y[:, None] - centers[None, :, 1]) ** 2
+        nearest = np.argmin(gap2, axis=1)
+        cluster_dist = np.where(reachable, np.sqrt(gap2[np.arange(n_frontiers), nearest]), np.inf)
+        frontier_pos, frontier_neg = pos[nearest], neg[nearest]
+    h = np.where(reachable, frontier_scores(frontier_dist, frontier_pos, frontier_neg, cluster_dist, params),
+                 -np.inf)
+    index = int(np.argmax(h))  # first maximum: lower index wins ties
+    cluster_index = int(nearest[index]) if cluster_dist[index] < params.delta_m else -1
+    return FrontierChoice(
+        index=index,
+        target_cell=(int(target_cells[index, 0]), int(target_cells[index, 1])),
+        dist_m=float(frontier_dist[index]),
+        cluster_index=cluster_index,
+        h=h,
+        frontier_dist_m=frontier_dist,
+        target_cells=target_cells,
+    )
+
+
+def _check_clusters(centers_xy: np.ndarray, pos: np.ndarray, neg: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    centers = np.asarray(centers_xy, dtype=np.float64)
+    if centers.size == 0:
+        centers = centers.reshape(0, 2)
+    pos = np.asarray(pos, dtype=np.float64).reshape(-1)
+    neg = np.asarray(neg, dtype=np.float64).reshape(-1)
+    if centers.ndim != 2 or centers.shape[1] != 2:
+        raise ScoringInputError(f"cluster centres must be [C, 2] metres, got shape {centers.shape}")
+    if not (len(pos) == len(neg) == len(centers)):
+        raise ScoringInputError(
+            f"{len(centers)} cluster centres but {len(pos)} pos and {len(neg)} neg scores")
+    return centers, pos, neg
+
+
+def _stack_frontiers(frontier_cells: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """All frontier cells [M, 2] and the index of the frontier each belongs to [M]."""
+    arrays = []
+    for i, cells in enumerate(frontier_cells):
+        cells = np.asarray(cells)
+        if cells.size == 0:
+            cells = cells.reshape(0, 2)
+        if cells.ndim != 2 or cells.shape[1] != 2 or not np.issubdtype(cells.dtype, np.integer):
+            raise ScoringInputError(f"frontier {i} must be int cells [N, 2], got {cells.dtype} {cells.shape}")
+        arrays.append(cells.astype(np.int64, copy=False))
+    sizes = np.array([len(a) for a in arrays], dtype=np.int64)
+    return np.concatenate(arrays, axis=0), np.repeat(np.arange(len(arrays)), sizes)

@@ -1,0 +1,273 @@
+"""Planner shell: frontier-based exploration whose every choice is an argmax of h(f).
+
+Each step it gathers the mapping service's messages of one frame (grid, clusters, frontiers and,
+when flagged, the goal sighting), then: goal mapped -> go to it and STOP when close; else pick
+the frontier maximising h(f) (paper, "Instantiating LFG") and follow a geodesic path to it;
+nothing reachable left -> STOP. Language scores enter h(f) through `self.scores`, keyed by each
+cluster's content; clusters without scores count as unscored, so with no scorer this is FBE.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from prometheus_client import Counter, Histogram
+
+from services.planner.control import CollisionMonitor, GoalApproach, next_action
+from services.planner.pathing import DistanceField, PathingError, traversable_mask
+from services.planner.scoring import ScoringParams, choose_frontier
+from shared.actions import Action
+from shared.config import PlannerSettings
+from shared.geometry import GridSpec, Pose2D
+from shared.keys import Stream
+from shared.messages import (ActionCommand, Clusters, EpisodeStatus, Frontiers, GoalSighting, MapGrid, Scores,
+                             Subgoal, Task)
+from shared.runner import ServiceContext, ServiceShell
+
+log = logging.getLogger(__name__)
+
+UNREACHABLE_GOAL_GIVE_UP_STEPS = 25
+ESCAPE_AFTER_STUCK_STEPS = 3
+
+
+@dataclass
+class _StepInputs:
+    grid: MapGrid | None = None
+    clusters: Clusters | None = None
+    frontiers: Frontiers | None = None
+    goal: GoalSighting | None = None
+    first_arrival_s: float = field(default_factory=time.monotonic)
+
+    def complete(self) -> bool:
+        if self.grid is None or self.clusters is None or self.frontiers is None:
+            return False
+        return self.goal is not None or not self.frontiers.goal_sighted
+
+
+@dataclass
+class EpisodePlan:
+    episode_id: str
+    goal: str | None = None
+    steps: int = 0
+    path_length_m: float = 0.0
+    last_pose: Pose2D | None = None
+    last_action: Action | None = None
+    collision_cells: set[tuple[int, int]] = field(default_factory=set)
+    goal_points: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    unreachable_goal_steps: int = 0
+    outcome: str = "running"
+    decided: set[int] = field(default_factory=set)
+    last_subgoal: dict[str, Any] = field(default_factory=dict)
+
+
+class PlannerService(ServiceShell):
+    name = "planner"
+
+    def __init__(self, settings: PlannerSettings) -> None:
+        self.settings = settings
+        self.params = ScoringParams(w_pos=settings.w_pos, w_neg=settings.w_neg, delta_m=settings.delta_m)
+        self.collisions = CollisionMonitor(min_progress_m=settings.collision_min_progress_m,
+                                           robot_radius_m=settings.robot_radius_m)
+        self.approach = GoalApproach(stop_distance_m=settings.stop_distance_m)
+        self.plan: EpisodePlan | None = None
+        self.goals: dict[str, str] = {}
+        self.finished: set[str] = set()
+        self.inputs: dict[int, _StepInputs] = {}
+        self.scores: dict[str, tuple[float, float]] = {}  # cluster key -> (pos, neg) for the current goal
+        self.decision_s: deque[float] = deque(maxlen=10_000)
+
+    def setup(self, ctx: ServiceContext) -> None:
+        self.ctx = ctx
+        self.decide_seconds = Histogram("lfg_planner_decision_seconds", "Time to choose one action",
+                                        buckets=(0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5),
+                                        registry=ctx.registry)
+        self.actions_total = Counter("lfg_planner_actions_total", "Actions sent", ["action"], registry=ctx.registry)
+        self.incomplete = Counter("lfg_planner_incomplete_steps_total", "Steps decided without every input",
+                                  registry=ctx.registry)
+        self.stale = Counter("lfg_planner_stale_inputs_total", "Inputs of other episodes or decided frames",
+                             registry=ctx.registry)
+        for stream, handler in ((Stream.TASK, self.on_task), (Stream.MAP_GRID, self.on_grid),
+                                (Stream.CLUSTERS, self.on_clusters), (Stream.FRONTIERS, self.on_frontiers),
+                                (Stream.GOAL_SIGHTING, self.on_goal), (Stream.SCORES, self.on_scores)):
+            ctx.subscribe(stream, handler)
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_task(self, task: Task) -> None:
+        self.goals[task.episode_id] = task.goal_category
+        if self.plan and self.plan.episode_id == task.episode_id:
+            self.plan.goal = task.goal_category
+
+    def _slot(self, episode_id: str, frame_id: int) -> _StepInputs | None:
+        if self.plan is None or self.plan.episode_id != episode_id:
+            if episode_id in self.finished:
+                self.stale.inc()
+                return None
+            if self.plan:
+                self.finished.add(self.plan.episode_id)
+            self.plan = EpisodePlan(episode_id, goal=self.goals.get(episode_id))
+            self.inputs.clear()
+            self.scores.clear()
+            self.collisions.reset()
+        if frame_id in self.plan.decided or self.plan.outcome != "running":
+            self.stale.inc()
+            return None
+        return self.inputs.setdefault(frame_id, _StepInputs())
+
+    def _receive(self, message: Any, attribute: str) -> None:
+        slot = self._slot(message.episode_id, message.frame_id)
+        if slot is None:
+            return
+        setattr(slot, attribute, message)
+        if slot.complete():
+            self._decide(message.frame_id)
+
+    def on_grid(self, message: MapGrid) -> None:
+        self._receive(message, "grid")
+
+    def on_clusters(self, message: Clusters) -> None:
+        self._receive(message, "clusters")
+
+    def on_frontiers(self, message: Frontiers) -> None:
+        self._receive(message, "frontiers")
+
+    def on_goal(self, message: GoalSighting) -> None:
+        self._receive(message, "goal")
+
+    def on_scores(self, message: Scores) -> None:
+        if self.plan is None or message.episode_id != self.plan.episode_id or message.goal_category != self.plan.goal:
+            self.stale.inc()
+            return
+        for score in message.scores:
+            self.scores[score.key] = (score.pos, score.neg)
+
+    def tick(self, now_s: float) -> None:
+        """Decide a step whose inputs did not all arrive in time, with what it has."""
+        for frame_id, slot in sorted(self.inputs.items()):
+            if now_s - slot.first_arrival_s > self.settings.inputs_wait_s and slot.grid is not None \
+                    and slot.frontiers is not None:
+                self.incomplete.inc()
+                self._decide(frame_id)
+
+    # ------------------------------------------------------------------ decision
+
+    def _decide(self, frame_id: int) -> None:
+        plan = self.plan
+        slot = self.inputs.pop(frame_id)
+        # older frames can no longer be acted on: the robot has moved on
+        for old in [f for f in self.inputs if f < frame_id]:
+            del self.inputs[old]
+        plan.decided.add(frame_id)
+        started = time.perf_counter()
+        grid = slot.grid
+        pose = grid.pose.to_pose()
+        full_spec = grid.grid.to_spec()
+        if plan.last_pose is not None:
+            plan.path_length_m += plan.last_pose.distance_to(pose)
+            for row, col in self.collisions.observe(plan.last_pose, plan.last_action, pose, full_spec):
+                plan.collision_cells.add((int(row), int(col)))
+        if slot.goal is not None:
+            plan.goal_points = np.asarray(slot.goal.points_xy, dtype=np.float64)
+        action, subgoal = self._choose(slot, pose, full_spec)
+        elapsed = time.perf_counter() - started
+        self.decide_seconds.observe(elapsed)
+        self.decision_s.append(elapsed)
+        plan.last_pose, plan.last_action = pose, action
+        plan.steps += 1
+        if action == Action.STOP and plan.outcome == "running":
+            plan.outcome = "stopped_nothing_left"
+        if action == Action.STOP:
+            self.inputs.clear()
+        self.actions_total.labels(action.name).inc()
+        publish = self.ctx.publish
+        common = {"episode_id": plan.episode_id, "frame_id": frame_id}
+        publish(Stream.ACTION, ActionCommand, action=action, **common)
+        publish(Stream.SUBGOAL, Subgoal, **subgoal, **common)
+        publish(Stream.STATUS, EpisodeStatus, steps=plan.steps, path_length_m=plan.path_length_m,
+                outcome=plan.outcome, **common)
+        plan.last_subgoal = subgoal
+
+    def _choose(self, slot: _StepInputs, pose: Pose2D, full_spec: GridSpec) -> tuple[Action, dict[str, Any]]:
+        """The paper's loop body: goal in the map -> approach it; else argmax h(f) over frontiers."""
+        plan = self.plan
+        grid = slot.grid
+        window = grid.occupancy
+        r0, c0 = grid.window_row, grid.window_col
+        spec = GridSpec(full_spec.origin_x_m + c0 * full_spec.cell_m, full_spec.origin_y_m + r0 * full_spec.cell_m,
+                        full_spec.cell_m, window.shape[0], window.shape[1])
+        extra = np.array([(r - r0, c - c0) for r, c in plan.collision_cells], dtype=np.int64).reshape(-1, 2)
+        frontier_count = len(slot.frontiers.frontiers)
+        none = {"mode": "done", "target_x_m": None, "target_y_m": None, "frontier_id": None, "h": None,
+                "frontier_count": frontier_count}
+        try:
+            traversable = traversable_mask(window, extra, spec.cell_m, self.settings.robot_radius_m,
+                                           self.settings.inflation_margin_m)
+            field_ = DistanceField(traversable, spec, pose, known=window != 0)
+        except PathingError as exc:
+            log.warning("no distance field", extra={"detail": str(exc)})
+            return Action.TURN_LEFT, {**none, "mode": "recover"}
+
+        if self.collisions.stuck_steps >= ESCAPE_AFTER_STUCK_STEPS:
+            self.collisions.reset()
+            return Action.TURN_LEFT, {**none, "mode": "recover"}
+
+        if len(plan.goal_points) and plan.unreachable_goal_steps < UNREACHABLE_GOAL_GIVE_UP_STEPS:
+            if self.approach.should_stop(pose, plan.goal_points):
+                plan.outcome = "stopped_at_goal"
+                return Action.STOP, {**none, "mode": "goal"}
+            target = self.approach.approach_target(field_, spec, plan.goal_points)
+            if target is not None:
+                return self._follow(field_, spec, pose, target), {
+                    **none, "mode": "goal", **self._target_xy(spec, target)}
+            plan.unreachable_goal_steps += 1
+
+        centers, pos, neg = self._cluster_scores(slot.clusters)
+        cells = [f.cells - np.array([r0, c0], dtype=np.int32) for f in slot.frontiers.frontiers]
+        choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
+        if choice is None:
+            if len(plan.goal_points):
+                plan.outcome = "stopped_unreachable"
+            return Action.STOP, none
+        frontier = slot.frontiers.frontiers[choice.index]
+        return self._follow(field_, spec, pose, choice.target_cell), {
+            **none, "mode": "explore", "frontier_id": frontier.id, "h": float(choice.h[choice.index]),
+            **self._target_xy(spec, choice.target_cell)}
+
+    def _cluster_scores(self, clusters: Clusters) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cluster centres with their (pos, neg); NaN marks a cluster no scorer has answered for yet."""
+        n = len(clusters.clusters)
+        centers = np.array([(c.center_x_m, c.center_y_m) for c in clusters.clusters], dtype=np.float64).reshape(n, 2)
+        pos = np.full(n, np.nan)
+        neg = np.full(n, np.nan)
+        for i, cluster in enumerate(clusters.clusters):
+            if cluster.key in self.scores:
+                pos[i], neg[i] = self.scores[cluster.key]
+        return centers, pos, neg
+
+    def _follow(self, field_: DistanceField, spec: GridSpec, pose: Pose2D, target: tuple[int, int]) -> Action:
+        path = field_.path_to(int(target[0]), int(target[1]))
+        xs, ys = spec.cell_to_world(path[:, 0], path[:, 1])
+        return next_action(pose, np.stack([xs, ys], axis=1), self.settings.lookahead_m,
+                           self.settings.turn_threshold_deg)
+
+    @staticmethod
+    def _target_xy(spec: GridSpec, cell: tuple[int, int]) -> dict[str, float]:
+        x, y = spec.cell_to_world(cell[0], cell[1])
+        return {"target_x_m": float(x), "target_y_m": float(y)}
+
+    def state(self) -> dict[str, Any]:
+        plan = self.plan
+        recent = np.array(self.decision_s) * 1000 if self.decision_s else np.zeros(1)
+        return {"service": self.name, "method": self.settings.method,
+                "episode_id": plan.episode_id if plan else None, "goal": plan.goal if plan else None,
+                "steps": plan.steps if plan else 0, "outcome": plan.outcome if plan else None,
+                "path_length_m": round(plan.path_length_m, 3) if plan else 0.0,
+                "subgoal": plan.last_subgoal if plan else {}, "scored_clusters": len(self.scores),
+                "decision_ms": {"mean": round(float(recent.mean()), 3),
+                                "p50": round(float(np.percentile(recent, 50)), 3),
+                                "p99": round(float(np.percentile(recent, 99)), 3), "count": len(self.decision_s)}}

@@ -1,0 +1,156 @@
+"""ObjectNav episodes on a World: ground-truth goal distances, episode generation and metrics (DESIGN 4-5).
+
+Success rule implemented here: the agent calls STOP with its centre within SUCCESS_RADIUS_M = 1.0 m
+(Euclidean, on the floor plane) of a cell of any instance of the goal category. (Habitat 2022 also asks the
+object to be visible from there; we do not.) Geodesic distances run over the navigable cells, 8-connected,
+to the nearest success cell: a navigable cell whose centre lies within the radius of the goal's footprint.
+SPL and Soft SPL follow habitat-lab's definitions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import skimage.graph
+from scipy.spatial import cKDTree
+
+from services.sim.house import EpisodeSpec
+from services.sim.world import World
+from shared.geometry import Pose2D
+
+GOAL_CATEGORIES = ("chair", "couch", "potted plant", "bed", "toilet", "tv")
+SUCCESS_RADIUS_M = 1.0
+MIN_GEODESIC_M = 1.5
+MAX_GEODESIC_M = 30.0
+
+
+class EpisodeError(ValueError):
+    """An episode cannot be made or checked on a world (no goal, unreachable goal, bad start)."""
+
+
+def _goal_cells(world: World, category: str) -> np.ndarray:
+    mask = world.category_mask(category)
+    if not mask.any():
+        raise EpisodeError(f"world {world.name!r} has no instance of {category!r}")
+    return mask
+
+
+def success_cells(world: World, category: str, success_radius_m: float = SUCCESS_RADIUS_M) -> np.ndarray:
+    """Navigable cells whose centre lies within `success_radius_m` of a goal cell's centre."""
+    goal = _goal_cells(world, category)
+    dist_cells = cv2.distanceTransform((~goal).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return world.navigable & (dist_cells * world.grid.cell_m <= success_radius_m + 1e-9)
+
+
+def goal_distance_field(world: World, category: str, success_radius_m: float = SUCCESS_RADIUS_M) -> np.ndarray:
+    """Geodesic distance (m) over navigable cells to the nearest success cell; inf where unreachable."""
+    starts = success_cells(world, category, success_radius_m)
+    field = np.full(world.grid.shape, np.inf, dtype=np.float32)
+    if not starts.any():
+        return field
+    costs = np.where(world.navigable, 1.0, np.inf)
+    cumulative, _ = skimage.graph.MCP_Geometric(costs, fully_connected=True).find_costs(np.argwhere(starts))
+    reached = world.navigable & np.isfinite(cumulative)
+    field[reached] = cumulative[reached] * world.grid.cell_m
+    return field
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeTruth:
+    """Simulator-side ground truth of one episode's goal, for metrics only (never shown to the agent)."""
+
+    world: World
+    category: str
+    distance_field_m: np.ndarray
+    success_radius_m: float
+    goal_points: cKDTree
+
+    @classmethod
+    def build(cls, world: World, category: str, success_radius_m: float = SUCCESS_RADIUS_M) -> "EpisodeTruth":
+        goal = _goal_cells(world, category)
+        rows, cols = np.nonzero(goal)
+        xs, ys = world.grid.cell_to_world(rows, cols)
+        return cls(world=world, category=category,
+                   distance_field_m=goal_distance_field(world, category, success_radius_m),
+                   success_radius_m=success_radius_m, goal_points=cKDTree(np.column_stack([xs, ys])))
+
+    def geodesic_to_goal(self, pose: Pose2D) -> float:
+        """Geodesic distance (m) from the pose's cell to the nearest success cell (inf off the grid or cut off)."""
+        row, col = (int(v) for v in self.world.grid.world_to_cell(pose.x_m, pose.y_m))
+        if not self.world.grid.contains(row, col):
+            return math.inf
+        return float(self.distance_field_m[row, col])
+
+    def euclidean_to_goal(self, pose: Pose2D) -> float:
+        """Straight-line distance (m) from the agent's centre to the nearest goal cell centre."""
+        distance, _ = self.goal_points.query([pose.x_m, pose.y_m])
+        return float(distance)
+
+    def is_success(self, pose: Pose2D) -> bool:
+        """Whether STOP at this pose succeeds (the module's success rule)."""
+        return self.euclidean_to_goal(pose) <= self.success_radius_m + 1e-9
+
+
+def generate_episode(world: World, seed: int, episode_id: str, categories=GOAL_CATEGORIES,
+                     min_geodesic_m: float = MIN_GEODESIC_M, max_geodesic_m: float = MAX_GEODESIC_M,
+                     success_radius_m: float = SUCCESS_RADIUS_M) -> EpisodeSpec:
+    """A random episode, deterministic per seed: a goal category present in the world, a start at a navigable
+    cell's centre whose geodesic distance to the goal is finite and within [min, max] (so not already a
+    success), and a uniformly random heading."""
+    if not 0.0 < min_geodesic_m <= max_geodesic_m:
+        raise ValueError(f"need 0 < min_geodesic_m <= max_geodesic_m, got {min_geodesic_m}, {max_geodesic_m}")
+    rng = np.random.default_rng(seed)
+    present = world.categories()
+    candidates = [c for c in dict.fromkeys(categories) if c in present]
+    for index in rng.permutation(len(candidates)):
+        category = candidates[int(index)]
+        field = goal_distance_field(world, category, success_radius_m)
+        starts = np.argwhere(world.navigable & (field >= min_geodesic_m) & (field <= max_geodesic_m))
+        if len(starts) == 0:
+            continue
+        row, col = starts[rng.integers(len(starts))]
+        x, y = world.grid.cell_to_world(row, col)
+        heading = float(rng.uniform(-math.pi, math.pi))
+        return EpisodeSpec(episode_id=episode_id, start=(float(x), float(y)), heading_rad=heading,
+                           object_category=category)
+    raise EpisodeError(
+        f"world {world.name!r} has no valid episode: goal categories present {sorted(candidates)} of "
+        f"{list(categories)}, none with a navigable start {min_geodesic_m}-{max_geodesic_m} m from it")
+
+
+def check_episode(world: World, episode: EpisodeSpec, success_radius_m: float = SUCCESS_RADIUS_M) -> None:
+    """Raise EpisodeError unless the start is navigable and the goal category is present and reachable."""
+    x, y = episode.start
+    if not world.is_navigable_point(x, y):
+        raise EpisodeError(f"episode {episode.episode_id!r}: start ({x:.2f}, {y:.2f}) is not navigable "
+                           f"in world {world.name!r}")
+    if not world.category_mask(episode.object_category).any():
+        raise EpisodeError(f"episode {episode.episode_id!r}: world {world.name!r} has no "
+                           f"{episode.object_category!r}")
+    truth = EpisodeTruth.build(world, episode.object_category, success_radius_m)
+    if not math.isfinite(truth.geodesic_to_goal(Pose2D(x, y, episode.heading_rad))):
+        raise EpisodeError(f"episode {episode.episode_id!r}: no {episode.object_category!r} is reachable "
+                           f"from the start ({x:.2f}, {y:.2f})")
+
+
+def spl(success: bool, shortest_m: float, travelled_m: float) -> float:
+    """Success weighted by Path Length (habitat-lab): S * l / max(l, p)."""
+    if shortest_m < 0.0 or travelled_m < 0.0:
+        raise ValueError(f"path lengths must be >= 0, got shortest {shortest_m}, travelled {travelled_m}")
+    if not success:
+        return 0.0
+    longest = max(shortest_m, travelled_m)
+    return 1.0 if longest == 0.0 else shortest_m / longest
+
+
+def soft_spl(dtg_end_m: float, dtg_start_m: float, shortest_m: float, travelled_m: float) -> float:
+    """Soft SPL (habitat-lab): SPL with S replaced by max(0, 1 - d_T / d_0), d = distance to goal."""
+    if min(dtg_end_m, dtg_start_m, shortest_m, travelled_m) < 0.0:
+        raise ValueError("distances must be >= 0, got "
+                         f"{dtg_end_m}, {dtg_start_m}, {shortest_m}, {travelled_m}")
+    soft_success = 1.0 if dtg_start_m == 0.0 else max(0.0, 1.0 - dtg_end_m / dtg_start_m)
+    longest = max(shortest_m, travelled_m)
+    return soft_success if longest == 0.0 else soft_success * shortest_m / longest

@@ -1,0 +1,285 @@
+"""Sim shell: the simulated robot. Frames out, actions in; the ground truth stays here.
+
+An episode starts with a query on `lfg/<robot>/sim/episode` (an EpisodeRequest). In lockstep mode
+frame t+1 is rendered only after the action answering frame t arrives (a lost action makes the
+frame go out again after a timeout); in realtime mode a frame goes out at a fixed rate and the
+newest action received since the last tick is applied. Only this service knows where the goal
+objects are; it publishes the verdict (success, SPL, ...) when the episode ends.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import os
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter
+from prometheus_client import Counter, Histogram
+
+from services.sim.episodes import EpisodeTruth, check_episode, generate_episode, soft_spl, spl
+from services.sim.generator import generate_house
+from services.sim.gibson import load_gibson_world
+from services.sim.house import EpisodeSpec, episodes_path_for, load_episodes, load_house
+from services.sim.motion import step_pose
+from services.sim.render import Renderer
+from services.sim.world import World, world_from_house
+from shared.actions import Action
+from shared.config import SimSettings
+from shared.geometry import CameraModel, Pose2D
+from shared.keys import EPISODE_CONTROL, Stream
+from shared.messages import (ActionCommand, CameraInfo, DecodeError, EpisodeRequest, EpisodeResult,
+                             EpisodeStarted, Frame, Task, WirePose, decode, encode)
+from shared.runner import ServiceContext, ServiceShell
+
+log = logging.getLogger(__name__)
+
+WORLD_CACHE_SIZE = 4
+
+
+class EpisodeRequestError(DecodeError):
+    """A well-formed request the sim cannot serve (unknown house, no valid episode)."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__("bad_request", detail)
+
+
+def camera_from_settings(settings: SimSettings) -> CameraModel:
+    return CameraModel(width_px=settings.frame_width_px, height_px=settings.frame_height_px,
+                       hfov_deg=settings.hfov_deg, height_m=settings.camera_height_m,
+                       min_depth_m=settings.min_depth_m, max_depth_m=settings.max_depth_m)
+
+
+def episode_seed(seed: int, episode_index: int) -> int:
+    """A stable per-episode seed (not Python's salted hash) so the same seed gives the same episode."""
+    digest = hashlib.blake2b(f"{seed}/{episode_index}".encode(), digest_size=4).digest()
+    return int.from_bytes(digest, "little")
+
+
+@dataclass
+class RunningEpisode:
+    episode_id: str
+    house: str
+    spec: EpisodeSpec
+    world: World
+    renderer: Renderer
+    truth: EpisodeTruth
+    max_steps: int
+    pose: Pose2D
+    geodesic_start_m: float
+    frame_id: int = 0
+    step: int = 0
+    path_length_m: float = 0.0
+    collisions: int = 0
+    frame_sent_s: float = 0.0
+    resends: int = 0
+    pending_action: ActionCommand | None = None
+
+
+class SimService(ServiceShell):
+    name = "sim"
+
+    def __init__(self, settings: SimSettings) -> None:
+        self.settings = settings
+        self.camera = camera_from_settings(settings)
+        self.tick_interval_s = 1.0 / settings.realtime_rate_hz if settings.mode == "realtime" else 0.05
+        self.worlds: OrderedDict[tuple, tuple[str, World, list[EpisodeSpec]]] = OrderedDict()
+        self.episode: RunningEpisode | None = None
+        self.results: list[dict[str, Any]] = []
+        self.render_s_total = 0.0
+        self.frames_sent = 0
+
+    def setup(self, ctx: ServiceContext) -> None:
+        self.ctx = ctx
+        r = ctx.registry
+        self.steps_total = Counter("lfg_sim_steps_total", "Actions applied", ["action"], registry=r)
+        self.ignored_actions = Counter("lfg_sim_ignored_actions_total", "Actions not applied", ["reason"], registry=r)
+        self.resends_total = Counter("lfg_sim_frame_resends_total", "Lockstep frames sent again", registry=r)
+        self.episodes_total = Counter("lfg_sim_episodes_total", "Episodes ended", ["end_reason"], registry=r)
+        self.render_seconds = Histogram("lfg_sim_render_seconds", "Render time per frame", registry=r)
+        ctx.subscribe(Stream.ACTION, self.on_action)
+        ctx.queryable(EPISODE_CONTROL, self.on_episode_request)
+        router = APIRouter()
+        router.add_api_route("/episode", self.episode_summary, methods=["GET"])
+        router.add_api_route("/results", lambda: self.results[-100:], methods=["GET"])
+        ctx.add_routes(router)
+
+    # ------------------------------------------------------------------ worlds and episodes
+
+    def _load_world(self, request: EpisodeRequest) -> tuple[str, World, list[EpisodeSpec]]:
+        key = (request.world, request.house, request.seed if request.world == "procedural" else None)
+        if key in self.worlds:
+            self.worlds.move_to_end(key)
+            return self.worlds[key]
+        if request.world == "procedural":
+            house = generate_house(request.seed)
+            loaded = (house.name, world_from_house(house), [])
+        elif request.world == "gibson":
+            if not request.house or "/" in request.house or request.house.startswith("."):
+                raise EpisodeRequestError(f"gibson house must be a scene name, got {request.house!r}")
+            path = self.settings.gibson_dir / f"{request.house}.npz"
+            if not path.is_file():
+                raise EpisodeRequestError(f"no Gibson map {path} (set LFG_SIM_GIBSON_DIR)")
+            episodes_file = path.with_name(f"{request.house}.episodes.json")
+            episodes = load_episodes(episodes_file) if episodes_file.is_file() else []
+            loaded = (request.house, load_gibson_world(path), episodes)
+        else:
+            path = Path(request.house or "")
+            if not path.is_file():
+                raise EpisodeRequestError(f"no house file {path}")
+            house = load_house(path)
+            episodes_file = episodes_path_for(path)
+            episodes = load_episodes(episodes_file) if episodes_file.is_file() else []
+            loaded = (house.name, world_from_house(house), episodes)
+        self.worlds[key] = loaded
+        if len(self.worlds) > WORLD_CACHE_SIZE:
+            self.worlds.popitem(last=False)
+        return loaded
+
+    def on_episode_request(self, payload: bytes) -> bytes:
+        request = decode(payload, EpisodeRequest)
+        try:
+            house_name, world, episodes = self._load_world(request)
+            base_id = f"{house_name}-s{request.seed}-e{request.episode_index}"
+            if episodes and request.world != "procedural":
+                if request.episode_index >= len(episodes):
+                    raise EpisodeRequestError(f"{house_name} has {len(episodes)} episodes, asked for index "
+                                              f"{request.episode_index}")
+                spec = episodes[request.episode_index]
+                base_id = f"{house_name}-{spec.episode_id}"
+            else:
+                spec = generate_episode(world, seed=episode_seed(request.seed, request.episode_index),
+                                        episode_id=base_id)
+            check_episode(world, spec)
+        except EpisodeRequestError:
+            raise
+        except (ValueError, OSError) as exc:
+            raise EpisodeRequestError(str(exc)) from exc
+        if self.episode is not None:
+            self._finish("aborted")
+        truth = EpisodeTruth.build(world, spec.object_category)
+        pose = Pose2D(spec.start[0], spec.start[1], spec.heading_rad)
+        # a run token keeps episode ids unique on the bus when the same episode is run twice
+        episode_id = f"{base_id}~{os.urandom(3).hex()}"
+        self.episode = RunningEpisode(episode_id=episode_id, house=house_name, spec=spec, world=world,
+                                      renderer=Renderer(world, self.camera), truth=truth,
+                                      max_steps=request.max_steps, pose=pose,
+                                      geodesic_start_m=truth.geodesic_to_goal(pose))
+        log.info("episode start", extra={"episode_id": episode_id, "goal": spec.object_category,
+                                         "geodesic_start_m": round(self.episode.geodesic_start_m, 3)})
+        self.ctx.publish(Stream.TASK, Task, episode_id=episode_id, goal_category=spec.object_category,
+                         max_steps=request.max_steps)
+        self._send_frame()
+        started = EpisodeStarted(robot_id=self.ctx.robot_id, seq=0, stamp_s=time.time(), episode_id=episode_id,
+                                 house=house_name, goal_category=spec.object_category,
+                                 geodesic_start_m=self.episode.geodesic_start_m)
+        return encode(started)
+
+    # ------------------------------------------------------------------ stepping
+
+    def _send_frame(self) -> None:
+        ep = self.episode
+        started = time.perf_counter()
+        frame = ep.renderer.render(ep.pose)
+        elapsed = time.perf_counter() - started
+        self.render_seconds.observe(elapsed)
+        self.render_s_total += elapsed
+        visible = np.unique(frame.semantic)
+        labels = {int(i): ep.world.instances[int(i)].category for i in visible if i > 0}
+        self.ctx.publish(Stream.FRAME, Frame, episode_id=ep.episode_id, frame_id=ep.frame_id, step=ep.step,
+                         pose=WirePose.of(ep.pose), camera=CameraInfo.of(self.camera), rgb=frame.rgb,
+                         depth=frame.depth, semantic=frame.semantic, instance_labels=labels)
+        ep.frame_sent_s = time.monotonic()
+        self.frames_sent += 1
+
+    def on_action(self, command: ActionCommand) -> None:
+        ep = self.episode
+        if ep is None or command.episode_id != ep.episode_id:
+            self.ignored_actions.labels("other_episode").inc()
+            return
+        if self.settings.mode == "realtime":
+            ep.pending_action = command
+            return
+        if command.frame_id != ep.frame_id:
+            self.ignored_actions.labels("stale_frame").inc()
+            return
+        self._apply(command.action)
+        if self.episode is ep:
+            ep.frame_id += 1
+            ep.resends = 0
+            self._send_frame()
+
+    def _apply(self, action: Action) -> None:
+        ep = self.episode
+        self.steps_total.labels(action.name).inc()
+        if action == Action.STOP:
+            ep.step += 1
+            self._finish("stop")
+            return
+        new_pose, collided = step_pose(ep.world, ep.pose, action, self.settings.forward_step_m,
+                                       self.settings.turn_deg)
+        ep.path_length_m += ep.pose.distance_to(new_pose)
+        ep.collisions += int(collided)
+        ep.pose = new_pose
+        ep.step += 1
+        if ep.step >= ep.max_steps:
+            self._finish("max_steps")
+
+    def tick(self, now_s: float) -> None:
+        ep = self.episode
+        if ep is None:
+            return
+        if self.settings.mode == "realtime":
+            if ep.pending_action is not None:
+                action, ep.pending_action = ep.pending_action.action, None
+                self._apply(action)
+            if self.episode is ep:
+                ep.frame_id += 1
+                self._send_frame()
+        elif now_s - ep.frame_sent_s > self.settings.action_timeout_s:
+            if ep.resends >= self.settings.max_resends:
+                log.error("no action came: episode given up", extra={"episode_id": ep.episode_id})
+                self._finish("aborted")
+                return
+            ep.resends += 1
+            self.resends_total.inc()
+            self._send_frame()
+
+    def _finish(self, end_reason: str) -> None:
+        ep = self.episode
+        self.episode = None
+        success = end_reason == "stop" and ep.truth.is_success(ep.pose)
+        dtg = ep.truth.geodesic_to_goal(ep.pose)
+        dtg = dtg if math.isfinite(dtg) else ep.geodesic_start_m
+        result = {
+            "episode_id": ep.episode_id, "house": ep.house, "goal_category": ep.spec.object_category,
+            "success": bool(success), "spl": spl(success, ep.geodesic_start_m, ep.path_length_m),
+            "soft_spl": soft_spl(dtg, ep.geodesic_start_m, ep.geodesic_start_m, ep.path_length_m),
+            "dtg_m": float(dtg), "geodesic_start_m": float(ep.geodesic_start_m), "steps": ep.step,
+            "path_length_m": float(ep.path_length_m), "end_reason": end_reason,
+        }
+        self.episodes_total.labels(end_reason).inc()
+        self.results.append({**result, "collisions": ep.collisions})
+        log.info("episode end", extra=result)
+        self.ctx.publish(Stream.RESULT, EpisodeResult, **result)
+
+    def episode_summary(self) -> dict[str, Any]:
+        """What a person may see of the running episode: no goal positions (they are ground truth)."""
+        ep = self.episode
+        if ep is None:
+            return {"running": False}
+        return {"running": True, "episode_id": ep.episode_id, "house": ep.house, "goal": ep.spec.object_category,
+                "step": ep.step, "frame_id": ep.frame_id, "pose": WirePose.of(ep.pose).model_dump(),
+                "path_length_m": round(ep.path_length_m, 3), "collisions": ep.collisions}
+
+    def state(self) -> dict[str, Any]:
+        return {"service": self.name, "mode": self.settings.mode, "episode": self.episode_summary(),
+                "episodes_done": len(self.results), "frames_sent": self.frames_sent,
+                "render_ms_mean": round(1000 * self.render_s_total / max(1, self.frames_sent), 3),
+                "last_result": self.results[-1] if self.results else None}

@@ -1,0 +1,1 @@
+"""LFG-Nav's common library: message contracts, key expressions, bus helpers, configuration."""

@@ -1,0 +1,12 @@
+"""The Habitat ObjectNav action set (DESIGN section 4)."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class Action(IntEnum):
+    STOP = 0
+    MOVE_FORWARD = 1
+    TURN_LEFT = 2
+    TURN_RIGHT = 3

@@ -1,0 +1,103 @@
+"""Zenoh helpers: sessions that wait for the router, per-stream publishers, and the hand-off from
+Zenoh's callback threads to a service's own loop (DESIGN section 3)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+
+class BusUnavailable(RuntimeError):
+    """No router could be reached within the configured time."""
+
+
+def zenoh_config(mode: str, connect: list[str] | None = None, listen: list[str] | None = None,
+                 connect_attempt_ms: int = 1000, extra_file: Path | None = None) -> zenoh.Config:
+    """A Zenoh config with explicit endpoints and multicast scouting off (it breaks inside containers)."""
+    config = zenoh.Config.from_file(str(extra_file)) if extra_file else zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(connect))
+        if mode == "client":
+            config.insert_json5("connect/timeout_ms", str(connect_attempt_ms))
+    if listen is not None:
+        config.insert_json5("listen/endpoints", json.dumps(listen))
+    return config
+
+
+def open_session(endpoints: list[str], timeout_s: float = 60.0, extra_file: Path | None = None) -> zenoh.Session:
+    """Open a client session, retrying until a router answers: services may start before the router."""
+    deadline = time.monotonic() + timeout_s
+    attempt = 0
+    while True:
+        attempt += 1
+        try:
+            return zenoh.open(zenoh_config("client", connect=endpoints, extra_file=extra_file))
+        except zenoh.ZError as exc:
+            if time.monotonic() >= deadline:
+                raise BusUnavailable(f"no Zenoh router at {endpoints} after {timeout_s:.0f} s: {exc}") from exc
+            if attempt == 1 or attempt % 10 == 0:
+                log.warning("waiting for the Zenoh router", extra={"endpoints": endpoints, "attempt": attempt})
+            time.sleep(min(0.5, max(0.0, deadline - time.monotonic())))
+
+
+def open_router(listen: list[str]) -> zenoh.Session:
+    """A Python session in router mode is a real Zenoh router (DESIGN section 3)."""
+    return zenoh.open(zenoh_config("router", listen=listen))
+
+
+def is_connected(session: zenoh.Session) -> bool:
+    try:
+        return len(list(session.info.routers_zid())) > 0
+    except zenoh.ZError:
+        return False
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """What a Zenoh callback hands to the service loop: raw bytes, decoded later on the loop's thread."""
+
+    kind: str  # "sample" or "query"
+    key: str
+    payload: bytes
+    query: Any = None
+    route: Any = None
+    received_s: float = 0.0
+
+
+class Inbox:
+    """Thread-safe hand-off from Zenoh callbacks (which must never block) to the service's loop.
+
+    One FIFO for all inputs keeps their arrival order. When the loop falls behind and the inbox is
+    full, the newest sample is dropped and counted rather than blocking Zenoh's thread.
+    """
+
+    def __init__(self, capacity: int = 1024, on_drop: Callable[[Envelope], None] | None = None) -> None:
+        self._queue: queue.Queue[Envelope] = queue.Queue(maxsize=capacity)
+        self._on_drop = on_drop
+
+    def put(self, envelope: Envelope) -> None:
+        try:
+            self._queue.put_nowait(envelope)
+        except queue.Full:
+            if self._on_drop:
+                self._on_drop(envelope)
+
+    def get(self, timeout_s: float) -> Envelope | None:
+        try:
+            return self._queue.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def depth(self) -> int:
+        return self._queue.qsize()

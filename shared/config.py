@@ -1,0 +1,127 @@
+"""Validated configuration: environment variables with defaults from the paper and DESIGN.
+
+`BusSettings` (prefix ``LFG_``) is common to every service; each service has its own class with its
+own prefix (``LFG_SIM_``, ``LFG_MAPPING_``, ...). All are read once at start; a bad value stops the
+service with a message naming the variable.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from shared.keys import validate_chunk
+
+DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_PORTS = {"sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105}
+
+
+class _Settings(BaseSettings):
+    model_config = SettingsConfigDict(extra="ignore", frozen=True, validate_default=True)
+
+
+class BusSettings(_Settings):
+    """How a service reaches the bus and identifies itself."""
+
+    model_config = SettingsConfigDict(env_prefix="LFG_", extra="ignore", frozen=True)
+
+    robot_id: str = "r1"
+    router: str = Field(DEFAULT_ROUTER_ENDPOINT, description="Zenoh endpoint(s) to connect to, comma separated")
+    connect_timeout_s: float = Field(60.0, gt=0, description="how long a service waits for the router at start")
+    http_host: str = "127.0.0.1"
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    zenoh_config_file: Path | None = Field(None, description="optional Zenoh JSON5 config (TLS, auth) merged in")
+
+    @field_validator("robot_id")
+    @classmethod
+    def _robot_chunk(cls, value: str) -> str:
+        return validate_chunk(value, "robot id")
+
+    @property
+    def router_endpoints(self) -> list[str]:
+        return [e.strip() for e in self.router.split(",") if e.strip()]
+
+
+class RouterSettings(_Settings):
+    model_config = SettingsConfigDict(env_prefix="LFG_ROUTER_", extra="ignore", frozen=True)
+
+    listen: str = Field(DEFAULT_ROUTER_ENDPOINT, description="endpoint(s) the router listens on, comma separated")
+
+
+class SimSettings(_Settings):
+    """The simulated robot (DESIGN section 4: Habitat ObjectNav 2022 agent and sensors)."""
+
+    model_config = SettingsConfigDict(env_prefix="LFG_SIM_", extra="ignore", frozen=True)
+
+    http_port: int = Field(DEFAULT_PORTS["sim"], ge=0, le=65535)
+    gibson_dir: Path = Field(Path("../shared/data/gibson-semmap"), description="folder of <Scene>.npz maps")
+    frame_width_px: int = Field(160, ge=16, le=1280)
+    frame_height_px: int = Field(120, ge=12, le=960)
+    hfov_deg: float = Field(79.0, gt=10, lt=170)
+    camera_height_m: float = Field(0.88, gt=0)
+    min_depth_m: float = Field(0.5, ge=0)
+    max_depth_m: float = Field(5.0, gt=0)
+    forward_step_m: float = Field(0.25, gt=0)
+    turn_deg: float = Field(30.0, gt=0, le=180)
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    realtime_rate_hz: float = Field(10.0, gt=0, le=200)
+    action_timeout_s: float = Field(5.0, gt=0, description="lockstep: resend the frame if no action came")
+    max_resends: int = Field(6, ge=0, description="lockstep: give the episode up after this many resends")
+
+
+class PerceptionSettings(_Settings):
+    model_config = SettingsConfigDict(env_prefix="LFG_PERCEPTION_", extra="ignore", frozen=True)
+
+    http_port: int = Field(DEFAULT_PORTS["perception"], ge=0, le=65535)
+    detector: Literal["semantic", "torchscript"] = "semantic"
+    model_path: Path | None = None
+    model_labels: str = Field("", description="comma-separated label of each class id of the TorchScript model")
+    score_threshold: float = Field(0.5, ge=0, le=1)
+    min_mask_px: int = Field(20, ge=1)
+    noise_miss_prob: float = Field(0.0, ge=0, le=1)
+    noise_false_label_prob: float = Field(0.0, ge=0, le=1)
+    noise_jitter_m: float = Field(0.0, ge=0)
+    noise_seed: int = 0
+    noise_labels: str = Field("chair,couch,potted plant,bed,toilet,tv,dining table,sink,refrigerator,oven",
+                              description="labels a false detection may take")
+
+
+class MappingSettings(_Settings):
+    """Mapping after SemExp (DESIGN section 5); clusters as in the paper's appendix."""
+
+    model_config = SettingsConfigDict(env_prefix="LFG_MAPPING_", extra="ignore", frozen=True)
+
+    http_port: int = Field(DEFAULT_PORTS["mapping"], ge=0, le=65535)
+    cell_m: float = Field(0.05, gt=0.01, le=0.5)
+    map_size_m: float = Field(60.0, gt=2, le=150)
+    obstacle_min_height_m: float = Field(0.1, ge=0)
+    obstacle_max_height_m: float | None = Field(None, gt=0, description="default: the camera height")
+    min_frontier_cells: int = Field(8, ge=1)
+    merge_radius_m: float = Field(0.6, gt=0)
+    cluster_threshold_m: float = Field(6.0, gt=0)
+    cluster_linkage: Literal["complete", "average", "single", "ward"] = "complete"
+    min_goal_sightings: int = Field(1, ge=1)
+    snapshot_every_steps: int = Field(10, ge=1)
+    detections_wait_s: float = Field(2.0, ge=0, description="how long a frame waits for its detections")
+
+
+class PlannerSettings(_Settings):
+    """FBE with the LFG heuristic h(f) (paper: 'Instantiating LFG', hyperparameter table)."""
+
+    model_config = SettingsConfigDict(env_prefix="LFG_PLANNER_", extra="ignore", frozen=True)
+
+    http_port: int = Field(DEFAULT_PORTS["planner"], ge=0, le=65535)
+    method: str = Field("fbe", description="fbe, or a scoring variant whose scores the planner uses")
+    w_pos: float = 300.0
+    w_neg: float = 150.0
+    delta_m: float = Field(2.0, ge=0, description="language influence threshold")
+    robot_radius_m: float = Field(0.18, gt=0)
+    inflation_margin_m: float = Field(0.05, ge=0)
+    lookahead_m: float = Field(0.5, gt=0)
+    turn_threshold_deg: float = Field(15.0, gt=0)
+    stop_distance_m: float = Field(0.7, gt=0, description="STOP this close to a mapped goal object")
+    collision_min_progress_m: float = Field(0.2, ge=0)
+    inputs_wait_s: float = Field(2.0, ge=0, description="how long a step waits for all map messages")

@@ -1,0 +1,497 @@
+"""Message contracts of the bus, defined once (DESIGN section 3).
+
+Every payload is a msgpack map: an envelope (``kind``, ``schema_version``, ``robot_id``, ``seq``,
+``stamp_s``) plus the message's fields. Numpy arrays travel as ``{"dtype", "shape", "data"}`` and are
+checked against a per-field spec (dtype, rank, trailing dimensions, size limit). Decoding never
+raises anything but :class:`DecodeError`, whose ``reason`` is a short label used for counters.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
+
+import msgpack
+import numpy as np
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from shared.actions import Action
+from shared.geometry import CameraModel, GridSpec, Pose2D
+from shared.keys import validate_chunk
+
+SCHEMA_VERSION = 1
+SUPPORTED_SCHEMA_VERSIONS = frozenset({SCHEMA_VERSION})
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024
+MAX_LABEL_CHARS = 48
+_LABEL = re.compile(r"^[a-z0-9][a-z0-9 _\-]*$")
+
+
+class DecodeError(ValueError):
+    """A payload that does not fit its contract; ``reason`` labels the counter it is counted under."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+# ----------------------------------------------------------------------------------------------
+# Field types
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    dtype: str
+    ndim: int
+    max_bytes: int
+    trailing: tuple[int, ...] = ()
+
+    def check(self, value: Any) -> np.ndarray:
+        if isinstance(value, np.ndarray):
+            array = value
+        elif isinstance(value, dict):
+            array = self._from_wire(value)
+        else:
+            raise ValueError(f"expected an array map, got {type(value).__name__}")
+        if array.dtype != np.dtype(self.dtype):
+            raise ValueError(f"dtype {array.dtype} where {self.dtype} is required")
+        if array.ndim != self.ndim:
+            raise ValueError(f"rank {array.ndim} where {self.ndim} is required")
+        if self.trailing and tuple(array.shape[-len(self.trailing):]) != self.trailing:
+            raise ValueError(f"shape {array.shape} must end in {self.trailing}")
+        if array.nbytes > self.max_bytes:
+            raise ValueError(f"{array.nbytes} bytes exceeds the limit of {self.max_bytes}")
+        if array.dtype.kind == "f" and not np.isfinite(array).all():
+            raise ValueError("array holds NaN or infinite values")
+        return array
+
+    def _from_wire(self, value: dict) -> np.ndarray:
+        if set(value) != {"dtype", "shape", "data"}:
+            raise ValueError("array map needs exactly dtype, shape and data")
+        dtype, shape, data = value["dtype"], value["shape"], value["data"]
+        if dtype != self.dtype:
+            raise ValueError(f"dtype {dtype!r} where {self.dtype} is required")
+        if not isinstance(shape, (list, tuple)) or not all(isinstance(n, int) and n >= 0 for n in shape):
+            raise ValueError(f"bad shape {shape!r}")
+        if not isinstance(data, bytes):
+            raise ValueError("array data must be bytes")
+        expected = math.prod(shape) * np.dtype(dtype).itemsize
+        if expected > self.max_bytes:
+            raise ValueError(f"{expected} bytes exceeds the limit of {self.max_bytes}")
+        if len(data) != expected:
+            raise ValueError(f"shape {tuple(shape)} needs {expected} bytes, got {len(data)}")
+        return np.frombuffer(data, dtype=np.dtype(dtype)).reshape(shape)
+
+
+def _array_to_wire(array: np.ndarray) -> dict:
+    array = np.ascontiguousarray(array)
+    return {"dtype": array.dtype.name, "shape": list(array.shape), "data": array.tobytes()}
+
+
+def WireArray(dtype: str, ndim: int, max_bytes: int, trailing: tuple[int, ...] = ()) -> Any:
+    """A numpy field validated against an :class:`ArraySpec` and sent as (dtype, shape, bytes)."""
+    spec = ArraySpec(dtype, ndim, max_bytes, trailing)
+    return Annotated[np.ndarray, BeforeValidator(spec.check), PlainSerializer(_array_to_wire)]
+
+
+def _check_label(value: Any) -> str:
+    if not isinstance(value, str):
+        raise ValueError("label must be a string")
+    if not 0 < len(value) <= MAX_LABEL_CHARS or not _LABEL.match(value):
+        raise ValueError(f"label {value[:60]!r} is not a lower-case name of at most {MAX_LABEL_CHARS} chars")
+    return value
+
+
+def _check_robot(value: Any) -> str:
+    if not isinstance(value, str):
+        raise ValueError("robot id must be a string")
+    validate_chunk(value, "robot id")
+    return value
+
+
+Label = Annotated[str, BeforeValidator(_check_label)]
+RobotId = Annotated[str, BeforeValidator(_check_robot)]
+EpisodeId = Annotated[str, Field(min_length=1, max_length=128)]
+NonNegInt = Annotated[int, Field(ge=0)]
+Metres = Annotated[float, Field(ge=-1e5, le=1e5)]
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+
+_MB = 1024 * 1024
+
+
+class _Model(BaseModel):
+    # strict: an untrusted payload is not coerced ("3" is not an int); NaN and inf are refused.
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=False,
+                              arbitrary_types_allowed=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# Parts
+
+
+class WirePose(_Model):
+    x_m: Metres
+    y_m: Metres
+    yaw_rad: Annotated[float, Field(ge=-4 * math.pi, le=4 * math.pi)]
+
+    @classmethod
+    def of(cls, pose: Pose2D) -> "WirePose":
+        return cls(x_m=float(pose.x_m), y_m=float(pose.y_m), yaw_rad=float(pose.yaw_rad))
+
+    def to_pose(self) -> Pose2D:
+        return Pose2D(self.x_m, self.y_m, self.yaw_rad)
+
+
+class CameraInfo(_Model):
+    width_px: Annotated[int, Field(ge=8, le=1280)]
+    height_px: Annotated[int, Field(ge=8, le=960)]
+    hfov_deg: Annotated[float, Field(gt=1.0, lt=179.0)]
+    height_m: Annotated[float, Field(gt=0.0, le=3.0)]
+    min_depth_m: Annotated[float, Field(ge=0.0)]
+    max_depth_m: Annotated[float, Field(gt=0.0, le=100.0)]
+
+    @classmethod
+    def of(cls, camera: CameraModel) -> "CameraInfo":
+        return cls(width_px=camera.width_px, height_px=camera.height_px, hfov_deg=camera.hfov_deg,
+                   height_m=camera.height_m, min_depth_m=camera.min_depth_m, max_depth_m=camera.max_depth_m)
+
+    def to_camera(self) -> CameraModel:
+        return CameraModel(**self.model_dump())
+
+
+class GridInfo(_Model):
+    origin_x_m: Metres
+    origin_y_m: Metres
+    cell_m: Annotated[float, Field(gt=0.005, le=1.0)]
+    rows: Annotated[int, Field(ge=1, le=4096)]
+    cols: Annotated[int, Field(ge=1, le=4096)]
+
+    @classmethod
+    def of(cls, spec: GridSpec) -> "GridInfo":
+        return cls(origin_x_m=spec.origin_x_m, origin_y_m=spec.origin_y_m, cell_m=spec.cell_m,
+                   rows=spec.rows, cols=spec.cols)
+
+    def to_spec(self) -> GridSpec:
+        return GridSpec(**self.model_dump())
+
+
+class Detection(_Model):
+    label: Label
+    box_xyxy: Annotated[list[NonNegInt], Field(min_length=4, max_length=4)]  # x0, y0, x1, y1 inclusive
+    mask_px: NonNegInt
+    x_m: Metres
+    y_m: Metres
+    depth_m: Annotated[float, Field(ge=0.0, le=100.0)]
+    confidence: Fraction
+
+
+class FrontierInfo(_Model):
+    id: NonNegInt
+    centroid_x_m: Metres
+    centroid_y_m: Metres
+    size_cells: NonNegInt
+    cells: WireArray("int32", 2, 64 * 1024, trailing=(2,))  # (row, col) in the map grid
+
+
+class ClusterInfo(_Model):
+    id: NonNegInt
+    key: Annotated[str, Field(min_length=1, max_length=2048)]
+    labels: Annotated[list[Label], Field(min_length=1, max_length=32)]
+    center_x_m: Metres
+    center_y_m: Metres
+    instance_count: Annotated[int, Field(ge=1)]
+
+
+class InstanceInfo(_Model):
+    id: NonNegInt
+    label: Label
+    x_m: Metres
+    y_m: Metres
+    sightings: Annotated[int, Field(ge=1)]
+
+
+class ClusterScore(_Model):
+    key: Annotated[str, Field(min_length=1, max_length=2048)]
+    pos: Fraction
+    neg: Fraction
+
+
+# ----------------------------------------------------------------------------------------------
+# Messages
+
+
+class Message(_Model):
+    kind: ClassVar[str]
+    schema_version: int = SCHEMA_VERSION
+    robot_id: RobotId
+    seq: NonNegInt
+    stamp_s: Annotated[float, Field(ge=0.0)]
+
+    @field_validator("schema_version")
+    @classmethod
+    def _known_schema(cls, value: int) -> int:
+        if value not in SUPPORTED_SCHEMA_VERSIONS:
+            raise ValueError(f"unknown schema version {value}")
+        return value
+
+
+class Frame(Message):
+    """One egocentric observation of the robot (sim or a real robot bridge)."""
+
+    kind: ClassVar[str] = "frame"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    step: NonNegInt
+    pose: WirePose
+    camera: CameraInfo
+    rgb: WireArray("uint8", 3, 8 * _MB, trailing=(3,))
+    depth: WireArray("float32", 2, 8 * _MB)
+    semantic: WireArray("int32", 2, 8 * _MB)
+    instance_labels: Annotated[dict[int, Label], Field(max_length=4096)]
+
+    @model_validator(mode="after")
+    def _shapes_match_camera(self) -> "Frame":
+        expected = (self.camera.height_px, self.camera.width_px)
+        for name in ("rgb", "depth", "semantic"):
+            if tuple(getattr(self, name).shape[:2]) != expected:
+                raise ValueError(f"{name} is {getattr(self, name).shape[:2]}, camera says {expected}")
+        if (self.depth < 0).any():
+            raise ValueError("negative depth")
+        return self
+
+
+class Task(Message):
+    """What the robot is looking for in the current episode."""
+
+    kind: ClassVar[str] = "task"
+    episode_id: EpisodeId
+    goal_category: Label
+    max_steps: Annotated[int, Field(ge=1, le=100_000)]
+
+
+class Detections(Message):
+    kind: ClassVar[str] = "detections"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    pose: WirePose
+    detections: Annotated[list[Detection], Field(max_length=256)]
+
+
+class MapGrid(Message):
+    """Occupancy codes (0 unknown, 1 free, 2 occupied) of the window of the map that holds known cells."""
+
+    kind: ClassVar[str] = "map_grid"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    pose: WirePose
+    grid: GridInfo
+    window_row: NonNegInt
+    window_col: NonNegInt
+    occupancy: WireArray("uint8", 2, 16 * _MB)
+
+    @model_validator(mode="after")
+    def _window_inside_grid(self) -> "MapGrid":
+        rows, cols = self.occupancy.shape
+        if self.window_row + rows > self.grid.rows or self.window_col + cols > self.grid.cols:
+            raise ValueError("occupancy window exceeds the grid")
+        if self.occupancy.size and int(self.occupancy.max()) > 2:
+            raise ValueError("occupancy codes must be 0, 1 or 2")
+        return self
+
+    def full_grid(self) -> np.ndarray:
+        cells = np.zeros((self.grid.rows, self.grid.cols), dtype=np.uint8)
+        rows, cols = self.occupancy.shape
+        cells[self.window_row:self.window_row + rows, self.window_col:self.window_col + cols] = self.occupancy
+        return cells
+
+
+class MapSnapshot(Message):
+    """A lower-rate picture of the map for inspection: occupancy, semantic labels and instances."""
+
+    kind: ClassVar[str] = "map_snapshot"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    grid: GridInfo
+    window_row: NonNegInt
+    window_col: NonNegInt
+    occupancy_png: Annotated[bytes, Field(max_length=8 * _MB)]
+    semantic_labels: Annotated[list[Label], Field(max_length=256)]
+    semantic_png: Annotated[bytes, Field(max_length=8 * _MB)]  # 16-bit PNG of label index + 1, 0 = none
+    instances: Annotated[list[InstanceInfo], Field(max_length=4096)]
+
+
+class Frontiers(Message):
+    kind: ClassVar[str] = "frontiers"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    frontiers: Annotated[list[FrontierInfo], Field(max_length=1024)]
+    goal_sighted: bool  # a GoalSighting for the same frame precedes this message
+
+
+class Clusters(Message):
+    kind: ClassVar[str] = "clusters"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    goal_category: Label | None
+    threshold_m: Annotated[float, Field(gt=0.0)]
+    clusters: Annotated[list[ClusterInfo], Field(max_length=256)]
+
+
+class GoalSighting(Message):
+    kind: ClassVar[str] = "goal_sighting"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    category: Label
+    points_xy: Annotated[list[Annotated[list[Metres], Field(min_length=2, max_length=2)]],
+                         Field(min_length=1, max_length=256)]
+
+
+class Scores(Message):
+    """Per-cluster language scores, keyed by the cluster's content (its label set), not its position."""
+
+    kind: ClassVar[str] = "scores"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    goal_category: Label
+    variant: Annotated[str, Field(min_length=1, max_length=64)]
+    scores: Annotated[list[ClusterScore], Field(max_length=256)]
+
+
+class ActionCommand(Message):
+    kind: ClassVar[str] = "action"
+    episode_id: EpisodeId
+    frame_id: NonNegInt  # the frame this action answers
+    action: Action
+
+    @field_validator("action", mode="before")
+    @classmethod
+    def _action_code(cls, value: Any) -> Action:
+        if isinstance(value, bool) or not isinstance(value, int) or value not in Action._value2member_map_:
+            raise ValueError(f"unknown action {value!r}")
+        return Action(value)
+
+
+Mode = Literal["explore", "goal", "recover", "done"]
+
+
+class Subgoal(Message):
+    kind: ClassVar[str] = "subgoal"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    mode: Mode
+    target_x_m: Metres | None
+    target_y_m: Metres | None
+    frontier_id: NonNegInt | None
+    h: float | None
+    frontier_count: NonNegInt
+
+
+class EpisodeStatus(Message):
+    kind: ClassVar[str] = "status"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    steps: NonNegInt
+    path_length_m: Annotated[float, Field(ge=0.0)]
+    outcome: Literal["running", "stopped_at_goal", "stopped_nothing_left", "stopped_unreachable"]
+
+
+class EpisodeResult(Message):
+    """The simulator's verdict; only the sim sees the ground truth behind these numbers."""
+
+    kind: ClassVar[str] = "result"
+    episode_id: EpisodeId
+    house: str
+    goal_category: Label
+    success: bool
+    spl: Fraction
+    soft_spl: Fraction
+    dtg_m: Annotated[float, Field(ge=0.0)]
+    geodesic_start_m: Annotated[float, Field(ge=0.0)]
+    steps: NonNegInt
+    path_length_m: Annotated[float, Field(ge=0.0)]
+    end_reason: Literal["stop", "max_steps", "aborted"]
+
+
+class EpisodeRequest(Message):
+    """Asks the sim to start an episode (a Zenoh query on `lfg/<robot>/sim/episode`)."""
+
+    kind: ClassVar[str] = "episode_request"
+    world: Literal["procedural", "gibson", "file"]
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)]
+    house: Annotated[str, Field(max_length=4096)] | None = None
+    episode_index: NonNegInt = 0
+    max_steps: Annotated[int, Field(ge=1, le=100_000)] = 500
+
+
+class EpisodeStarted(Message):
+    kind: ClassVar[str] = "episode_started"
+    episode_id: EpisodeId
+    house: str
+    goal_category: Label
+    geodesic_start_m: Annotated[float, Field(ge=0.0)]
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.kind: cls
+    for cls in (Frame, Task, Detections, MapGrid, MapSnapshot, Frontiers, Clusters, GoalSighting, Scores,
+                ActionCommand, Subgoal, EpisodeStatus, EpisodeResult, EpisodeRequest, EpisodeStarted)
+}
+
+M = TypeVar("M", bound=Message)
+
+
+def encode(message: Message) -> bytes:
+    body = message.model_dump(mode="python")
+    body["kind"] = message.kind
+    if "action" in body:
+        body["action"] = int(body["action"])
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def decode(payload: bytes, expected: type[M], max_bytes: int = MAX_MESSAGE_BYTES) -> M:
+    """Parse and validate a payload as ``expected``; raises DecodeError, never anything else."""
+    if len(payload) > max_bytes:
+        raise DecodeError("too_large", f"{len(payload)} bytes > {max_bytes}")
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=False, max_bin_len=max_bytes,
+                               max_str_len=1 * _MB, max_array_len=100_000, max_map_len=100_000)
+    except Exception as exc:  # msgpack raises several unrelated types for corrupt input
+        raise DecodeError("not_msgpack", str(exc)[:200]) from None
+    if not isinstance(body, dict):
+        raise DecodeError("not_a_map", f"payload is a {type(body).__name__}")
+    kind = body.pop("kind", None)
+    if kind != expected.kind:
+        raise DecodeError("wrong_kind", f"kind {kind!r} where {expected.kind!r} is expected")
+    if body.get("schema_version") not in SUPPORTED_SCHEMA_VERSIONS:
+        raise DecodeError("unknown_schema", f"schema version {body.get('schema_version')!r}")
+    try:
+        return expected.model_validate(body)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ()))
+        raise DecodeError("invalid", f"{where}: {first.get('msg')}") from None
+    except (ValueError, TypeError) as exc:
+        raise DecodeError("invalid", str(exc)[:200]) from None
+
+
+def stream_types() -> dict:
+    """The message type each stream carries: one table, so a service cannot decode with the wrong type."""
+    from shared.keys import Stream
+
+    return {
+        Stream.FRAME: Frame, Stream.TASK: Task, Stream.DETECTIONS: Detections, Stream.MAP_GRID: MapGrid,
+        Stream.MAP_SNAPSHOT: MapSnapshot, Stream.FRONTIERS: Frontiers, Stream.CLUSTERS: Clusters,
+        Stream.GOAL_SIGHTING: GoalSighting, Stream.SCORES: Scores, Stream.ACTION: ActionCommand,
+        Stream.SUBGOAL: Subgoal, Stream.STATUS: EpisodeStatus, Stream.RESULT: EpisodeResult,
+    }

@@ -1,0 +1,291 @@
+"""The one service runner every service uses.
+
+It opens the Zenoh session (waiting for the router), declares the liveliness token, decodes and
+validates every input on the service's own loop thread, counts and logs what it rejects, and
+serves the inspection API (FastAPI on uvicorn, same process): ``GET /healthz``, ``GET /state``
+and ``GET /metrics`` (Prometheus text).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import uvicorn
+import zenoh
+from fastapi import APIRouter, FastAPI, Response
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+
+from shared.bus import Envelope, Inbox, is_connected, open_session
+from shared.config import BusSettings
+from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_key, robot_of
+from shared.logs import OnceEvery
+from shared.messages import DecodeError, Message, decode, encode, stream_types
+
+log = logging.getLogger(__name__)
+
+STATE_REFRESH_S = 0.2
+_STREAM_TYPES = stream_types()
+
+
+@dataclass(frozen=True)
+class _Route:
+    stream: Stream | None
+    handler: Callable[..., None]
+
+
+class ServiceMetrics:
+    """Counters every service has; a service adds its own through `registry`."""
+
+    def __init__(self, service: str) -> None:
+        self.registry = CollectorRegistry()
+        r = self.registry
+        self.received = Counter("lfg_messages_received_total", "Messages received", ["stream"], registry=r)
+        self.rejected = Counter("lfg_messages_rejected_total", "Messages dropped as invalid",
+                                ["stream", "reason"], registry=r)
+        self.published = Counter("lfg_messages_published_total", "Messages published", ["stream"], registry=r)
+        self.handler_errors = Counter("lfg_handler_errors_total", "Handler exceptions", ["stream"], registry=r)
+        self.inbox_dropped = Counter("lfg_inbox_dropped_total", "Inputs dropped: loop behind", registry=r)
+        self.inbox_depth = Gauge("lfg_inbox_depth", "Inputs waiting for the loop", registry=r)
+        self.handler_seconds = Histogram("lfg_handler_seconds", "Time spent handling one input", ["stream"],
+                                         buckets=(0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.5, 2),
+                                         registry=r)
+        Gauge("lfg_service_info", "Service identity", ["service"], registry=r).labels(service).set(1)
+
+
+class ServiceContext:
+    """What a service shell may do with the bus: declare inputs, publish, add REST routes."""
+
+    def __init__(self, name: str, settings: BusSettings, session: zenoh.Session, metrics: ServiceMetrics,
+                 inbox: Inbox) -> None:
+        self.name = name
+        self.settings = settings
+        self.robot_id = settings.robot_id
+        self.metrics = metrics
+        self.registry = metrics.registry
+        self.session = session
+        self._inbox = inbox
+        self._publishers: dict[tuple[str, Stream], zenoh.Publisher] = {}
+        self._seq = 0
+        self._declared: list[Any] = []
+        self.routers: list[APIRouter] = []
+
+    def subscribe(self, stream: Stream, handler: Callable[[Message], None], robot: str | None = None) -> None:
+        """Decoded, validated messages of `stream` reach `handler` on the service's loop thread."""
+        key = key_expr(robot or self.robot_id, stream)
+        route = _Route(stream, handler)
+
+        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh's thread: copy and hand off, nothing else
+            self._inbox.put(Envelope("sample", str(sample.key_expr), sample.payload.to_bytes(),
+                                     route=route, received_s=time.monotonic()))
+
+        self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def queryable(self, path: str, handler: Callable[[bytes], bytes]) -> None:
+        """A request/reply endpoint; `handler` runs on the loop thread and returns the reply payload."""
+        key = key_expr(self.robot_id, path)
+        route = _Route(None, handler)
+
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            self._inbox.put(Envelope("query", str(query.key_expr), payload, query=query, route=route,
+                                     received_s=time.monotonic()))
+
+        self._declared.append(self.session.declare_queryable(key, on_query))
+
+    def publish(self, stream: Stream, message_type: type[Message], robot: str | None = None,
+                **fields: Any) -> Message:
+        """Build a message with the envelope filled in (robot, sequence number, time) and publish it."""
+        robot = robot or self.robot_id
+        expected = _STREAM_TYPES[stream]
+        if message_type is not expected:
+            raise TypeError(f"{stream.name} carries {expected.__name__}, not {message_type.__name__}")
+        self._seq += 1
+        message = message_type(robot_id=robot, seq=self._seq, stamp_s=time.time(), **fields)
+        publisher = self._publishers.get((robot, stream))
+        if publisher is None:
+            publisher = self.session.declare_publisher(
+                key_expr(robot, stream), congestion_control=stream.value.congestion_control)
+            self._publishers[(robot, stream)] = publisher
+        publisher.put(encode(message))
+        self.metrics.published.labels(stream.path).inc()
+        return message
+
+    def add_routes(self, router: APIRouter) -> None:
+        self.routers.append(router)
+
+    def close(self) -> None:
+        for entity in self._declared + list(self._publishers.values()):
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                pass
+
+
+class ServiceShell(ABC):
+    """A service's thin shell: it declares inputs in `setup` and keeps its state in itself."""
+
+    name: str
+    tick_interval_s: float = 0.05
+
+    @abstractmethod
+    def setup(self, ctx: ServiceContext) -> None: ...
+
+    @abstractmethod
+    def state(self) -> dict[str, Any]:
+        """A JSON-able summary for GET /state; called on the loop thread."""
+
+    def tick(self, now_s: float) -> None:
+        """Periodic work on the loop thread (timeouts, realtime stepping)."""
+
+
+class ServiceRunner:
+    def __init__(self, shell: ServiceShell, settings: BusSettings, http_port: int) -> None:
+        self.shell = shell
+        self.settings = settings
+        self.http_port = http_port
+        self.metrics = ServiceMetrics(shell.name)
+        self.inbox = Inbox(on_drop=lambda _e: self.metrics.inbox_dropped.inc())
+        self.stop_event = threading.Event()
+        self.ready = threading.Event()
+        self.started_s = time.time()
+        self._state: dict[str, Any] = {}
+        self._session: zenoh.Session | None = None
+        self._http: uvicorn.Server | None = None
+        self._warn = OnceEvery(100)
+
+    # ------------------------------------------------------------------ HTTP
+
+    def _app(self, ctx: ServiceContext) -> FastAPI:
+        app = FastAPI(title=f"lfg {self.shell.name}", version="1")
+
+        @app.get("/healthz")
+        def healthz() -> dict[str, Any]:
+            return {"status": "ok", "service": self.shell.name, "robot_id": self.settings.robot_id,
+                    "bus_connected": self._session is not None and is_connected(self._session),
+                    "uptime_s": round(time.time() - self.started_s, 3)}
+
+        @app.get("/state")
+        def state() -> dict[str, Any]:
+            return self._state
+
+        @app.get("/metrics")
+        def metrics() -> Response:
+            return Response(generate_latest(self.metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+        for router in ctx.routers:
+            app.include_router(router)
+        return app
+
+    def _serve_http(self, app: FastAPI) -> None:
+        config = uvicorn.Config(app, host=self.settings.http_host, port=self.http_port, log_level="warning",
+                                access_log=False, lifespan="off")
+        self._http = uvicorn.Server(config)
+        threading.Thread(target=self._http.run, name=f"{self.shell.name}-http", daemon=True).start()
+
+    # ------------------------------------------------------------------ loop
+
+    def run(self) -> None:
+        """Blocks until `stop()`; every input is handled on this thread."""
+        self._session = open_session(self.settings.router_endpoints, self.settings.connect_timeout_s,
+                                     self.settings.zenoh_config_file)
+        ctx = ServiceContext(self.shell.name, self.settings, self._session, self.metrics, self.inbox)
+        token = self._session.liveliness().declare_token(liveliness_key(self.settings.robot_id, self.shell.name))
+        try:
+            self.shell.setup(ctx)
+            self._state = self.shell.state()
+            self._serve_http(self._app(ctx))
+            log.info("service up", extra={"robot_id": self.settings.robot_id, "http_port": self.http_port,
+                                          "router": self.settings.router})
+            self.ready.set()
+            self._loop()
+        finally:
+            if self._http:
+                self._http.should_exit = True
+            ctx.close()
+            token.undeclare()
+            self._session.close()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    def _loop(self) -> None:
+        next_tick = time.monotonic()
+        last_state = 0.0
+        while not self.stop_event.is_set():
+            envelope = self.inbox.get(timeout_s=max(0.0, min(self.shell.tick_interval_s, next_tick - time.monotonic())))
+            if envelope is not None:
+                self._dispatch(envelope)
+            now = time.monotonic()
+            if now >= next_tick:
+                self._guarded("tick", lambda: self.shell.tick(now))
+                next_tick = now + self.shell.tick_interval_s
+            if now - last_state >= STATE_REFRESH_S:
+                self._guarded("state", self._refresh_state)
+                last_state = now
+            self.metrics.inbox_depth.set(self.inbox.depth())
+
+    def _refresh_state(self) -> None:
+        self._state = self.shell.state()
+
+    def _guarded(self, what: str, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+        except Exception:  # a bug in one handler must not kill the service; it is counted and logged
+            self.metrics.handler_errors.labels(what).inc()
+            if self._warn("error", what):
+                log.exception("handler failed", extra={"where": what})
+
+    def _dispatch(self, envelope: Envelope) -> None:
+        route: _Route = envelope.route
+        if envelope.kind == "query":
+            self._answer(envelope)
+            return
+        stream = route.stream
+        self.metrics.received.labels(stream.path).inc()
+        try:
+            message = decode(envelope.payload, _STREAM_TYPES[stream])
+            if message.robot_id != robot_of(envelope.key):
+                raise DecodeError("robot_mismatch", f"{message.robot_id!r} published on {envelope.key}")
+        except (DecodeError, KeyExprError) as exc:
+            reason = getattr(exc, "reason", "bad_key")
+            self.metrics.rejected.labels(stream.path, reason).inc()
+            if self._warn("reject", stream, reason):
+                log.warning("message rejected", extra={"stream": stream.path, "reason": reason,
+                                                       "detail": str(exc)[:300], "key": envelope.key})
+            return
+        started = time.perf_counter()
+        self._guarded(stream.path, lambda: route.handler(message))
+        self.metrics.handler_seconds.labels(stream.path).observe(time.perf_counter() - started)
+
+    def _answer(self, envelope: Envelope) -> None:
+        query: zenoh.Query = envelope.query
+        try:
+            reply = envelope.route.handler(envelope.payload)
+            query.reply(query.key_expr, reply)
+        except DecodeError as exc:
+            self.metrics.rejected.labels("query", exc.reason).inc()
+            query.reply_err(str(exc).encode())
+        except Exception as exc:
+            self.metrics.handler_errors.labels("query").inc()
+            log.exception("query failed")
+            query.reply_err(f"internal error: {exc}".encode())
+        finally:
+            query.drop()
+
+
+def run_service(shell: ServiceShell, settings: BusSettings, http_port: int) -> None:
+    """Entry point helper for `python -m services.<name>`: run until SIGINT/SIGTERM."""
+    import signal
+
+    runner = ServiceRunner(shell, settings, http_port)
+    signal.signal(signal.SIGTERM, lambda *_: runner.stop())
+    signal.signal(signal.SIGINT, lambda *_: runner.stop())
+    runner.run()
+
+
+__all__ = ["ServiceShell", "ServiceContext", "ServiceRunner", "run_service", "ANY_ROBOT"]

@@ -1,0 +1,147 @@
+"""Starting, joining and stopping a stack: the router and every service as separate processes."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from shared.bus import BusUnavailable, open_session, zenoh_config
+from shared.config import DEFAULT_PORTS, DEFAULT_ROUTER_ENDPOINT
+from shared.keys import liveliness_pattern
+
+log = logging.getLogger(__name__)
+
+ROBOT_SERVICES = ("sim", "perception", "mapping", "planner")
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class StackError(RuntimeError):
+    """A stack that could not be started or did not become ready."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def router_reachable(endpoint: str) -> bool:
+    try:
+        session = zenoh.open(zenoh_config("client", connect=[endpoint], connect_attempt_ms=500))
+    except zenoh.ZError:
+        return False
+    session.close()
+    return True
+
+
+def alive_services(session: zenoh.Session, robot: str) -> set[str]:
+    """Services whose liveliness token is visible now."""
+    names = set()
+    for reply in session.liveliness().get(liveliness_pattern(robot), timeout=2.0):
+        if reply.ok is not None:
+            names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+    return names
+
+
+@dataclass
+class Stack:
+    """Processes of one stack. `env` adds settings (LFG_*) to every child's environment."""
+
+    robot_id: str = "r1"
+    router_endpoint: str = DEFAULT_ROUTER_ENDPOINT
+    http_ports: dict[str, int] = field(default_factory=lambda: dict(DEFAULT_PORTS))
+    env: dict[str, str] = field(default_factory=dict)
+    log_dir: Path | None = None
+    processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def _child_env(self, service: str | None = None) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(self.env)
+        env["LFG_ROBOT_ID"] = self.robot_id
+        env["LFG_ROUTER"] = self.router_endpoint
+        env["LFG_ROUTER_LISTEN"] = self.router_endpoint
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH", "")]))
+        if service:
+            env[f"LFG_{service.upper()}_HTTP_PORT"] = str(self.http_ports[service])
+        return env
+
+    def _spawn(self, name: str, module: str, service: str | None = None) -> None:
+        out = subprocess.DEVNULL
+        if self.log_dir:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self.log_dir / f"{name}.log", "ab")
+        self.processes[name] = subprocess.Popen(
+            [sys.executable, "-m", module], env=self._child_env(service), stdout=out, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, cwd=str(REPO_ROOT), start_new_session=True)
+
+    def start_router(self) -> None:
+        self._spawn("router", "shared.router")
+
+    def start_service(self, service: str) -> None:
+        self._spawn(service, f"services.{service}", service)
+
+    def ensure(self, services: tuple[str, ...] = ROBOT_SERVICES, timeout_s: float = 60.0) -> list[str]:
+        """Start the router and whichever services are not already up; returns what it started."""
+        started: list[str] = []
+        if not router_reachable(self.router_endpoint):
+            self.start_router()
+            started.append("router")
+        session = open_session([self.router_endpoint], timeout_s=timeout_s)
+        try:
+            missing = [s for s in services if s not in alive_services(session, self.robot_id)]
+            for service in missing:
+                self.start_service(service)
+            started += missing
+            self.wait_alive(session, services, timeout_s)
+        finally:
+            session.close()
+        return started
+
+    def wait_alive(self, session: zenoh.Session, services: tuple[str, ...], timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            up = alive_services(session, self.robot_id)
+            if set(services) <= up:
+                return
+            for name, proc in self.processes.items():
+                if proc.poll() is not None:
+                    raise StackError(f"{name} exited with code {proc.returncode} during start-up"
+                                     + (f" (log: {self.log_dir / (name + '.log')})" if self.log_dir else ""))
+            if time.monotonic() > deadline:
+                raise StackError(f"services not up after {timeout_s:.0f} s: {sorted(set(services) - up)}")
+            time.sleep(0.2)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """SIGTERM services first and the router last, so services can say goodbye on the bus."""
+        order = [n for n in self.processes if n != "router"] + (["router"] if "router" in self.processes else [])
+        for name in order:
+            proc = self.processes[name]
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for name in order:
+            proc = self.processes[name]
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self.processes.clear()
+
+    def __enter__(self) -> "Stack":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+__all__ = ["Stack", "StackError", "BusUnavailable", "free_port", "alive_services", "ROBOT_SERVICES"]

@@ -1,0 +1,171 @@
+"""Path following, collision recovery and the goal approach (services/planner/control.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.planner.control import (
+    CollisionMonitor,
+    EmptyPathError,
+    GoalApproach,
+    next_action,
+)
+from services.planner.pathing import FREE, OCCUPIED, DistanceField, traversable_mask
+from shared.actions import Action
+from shared.geometry import GridSpec, Pose2D, wrap_angle
+
+CELL_M = 0.05
+TURN_RAD = math.radians(30.0)
+SPEC = GridSpec(0.0, 0.0, CELL_M, 100, 100)
+
+
+def test_point_behind_left_turns_left():
+    pose = Pose2D(2.0, 2.0, 0.0)
+    assert next_action(pose, np.array([[1.0, 2.5]])) == Action.TURN_LEFT
+
+
+def test_point_behind_right_turns_right():
+    pose = Pose2D(2.0, 2.0, math.pi / 2)  # facing +y: +x is to the right
+    assert next_action(pose, np.array([[2.5, 1.0]])) == Action.TURN_RIGHT
+
+
+def test_aligned_or_nearly_aligned_target_moves_forward():
+    pose = Pose2D(1.0, 1.0, math.radians(45.0))
+    assert next_action(pose, np.array([[2.0, 2.0]])) == Action.MOVE_FORWARD
+    off_10_deg = math.radians(55.0)
+    assert next_action(pose, np.array([[1.0 + math.cos(off_10_deg), 1.0 + math.sin(off_10_deg)]])) \
+        == Action.MOVE_FORWARD
+
+
+def test_steers_toward_the_first_point_beyond_the_lookahead():
+    pose = Pose2D(0.0, 0.0, 0.0)
+    # A short stretch straight ahead, then the path bends 90 degrees to the left.
+    path = np.array([[0.0, 0.0], [0.2, 0.0], [0.3, 0.0], [0.3, 0.6], [0.3, 1.5]])
+    assert next_action(pose, path, lookahead_m=0.5) == Action.TURN_LEFT
+    assert next_action(pose, path, lookahead_m=0.25) == Action.MOVE_FORWARD
+
+
+def test_a_path_shorter_than_the_lookahead_steers_to_its_end():
+    pose = Pose2D(0.0, 0.0, 0.0)
+    assert next_action(pose, np.array([[0.1, 0.0], [0.1, -0.3]])) == Action.TURN_RIGHT
+
+
+def test_turning_toward_any_target_never_reverses_direction():
+    target = np.array([[5.0, 5.0]])
+    for heading_deg in np.arange(-180.0, 180.0, 7.0):
+        pose = Pose2D(5.0 - 2.0, 5.0, math.radians(heading_deg))
+        turns = []
+        for _ in range(10):
+            action = next_action(pose, target)
+            if action == Action.MOVE_FORWARD:
+                break
+            turns.append(action)
+            delta = TURN_RAD if action == Action.TURN_LEFT else -TURN_RAD
+            pose = Pose2D(pose.x_m, pose.y_m, wrap_angle(pose.yaw_rad + delta))
+        assert action == Action.MOVE_FORWARD
+        assert len(set(turns)) <= 1 and len(turns) <= 6
+
+
+def test_empty_path_is_rejected_and_a_path_under_the_robot_turns_in_place():
+    pose = Pose2D(1.0, 1.0, 0.0)
+    with pytest.raises(EmptyPathError):
+        next_action(pose, np.empty((0, 2)))
+    assert next_action(pose, np.array([[1.02, 1.01]])) == Action.TURN_LEFT
+
+
+def test_blocked_forward_step_marks_a_robot_wide_patch_just_ahead():
+    monitor = CollisionMonitor()
+    prev = Pose2D(2.025, 2.025, 0.0)  # facing +x, at the centre of cell (40, 40)
+    new = Pose2D(2.075, 2.025, 0.0)  # moved 5 cm of 25
+    cells = monitor.observe(prev, Action.MOVE_FORWARD, new, SPEC)
+    rows, cols = cells[:, 0], cells[:, 1]
+    # Ahead: x from 2.075 + 0.18 = 2.255 to 2.405 -> cols 45..48; across: y 1.845..2.205 -> rows 36..44.
+    assert set(cols.tolist()) == {45, 46, 47, 48}
+    assert set(rows.tolist()) == set(range(36, 45))
+    assert len(cells) == 4 * 9
+    assert monitor.stuck_steps == 1
+
+
+def test_collision_patch_follows_the_robot_heading():
+    monitor = CollisionMonitor()
+    pose = Pose2D(2.025, 2.025, math.pi / 2)  # facing +y: the patch lies in higher rows
+    cells = monitor.observe(pose, Action.MOVE_FORWARD, pose, SPEC)
+    assert cells[:, 0].min() == 44 and cells[:, 0].max() == 47  # y 2.205..2.355
+    assert cells[:, 1].min() == 36 and cells[:, 1].max() == 44
+
+
+def test_full_step_and_turns_mark_nothing_and_stuck_steps_counts_consecutive_blocks():
+    monitor = CollisionMonitor()
+    pose = Pose2D(2.0, 2.0, 0.0)
+    monitor.observe(pose, Action.MOVE_FORWARD, pose, SPEC)
+    monitor.observe(pose, Action.MOVE_FORWARD, pose, SPEC)
+    assert monitor.stuck_steps == 2
+    turned = Pose2D(2.0, 2.0, TURN_RAD)
+    assert monitor.observe(pose, Action.TURN_LEFT, turned, SPEC).shape == (0, 2)
+    assert monitor.stuck_steps == 2
+    moved = Pose2D(2.0 + 0.25 * math.cos(TURN_RAD), 2.0 + 0.25 * math.sin(TURN_RAD), TURN_RAD)
+    assert monitor.observe(turned, Action.MOVE_FORWARD, moved, SPEC).shape == (0, 2)
+    assert monitor.stuck_steps == 0
+
+
+def test_collision_patch_off_the_grid_is_dropped():
+    monitor = CollisionMonitor()
+    pose = Pose2D(4.9, 2.0, 0.0)  # 0.1 m from the grid's east edge
+    assert monitor.observe(pose, Action.MOVE_FORWARD, pose, SPEC).shape == (0, 2)
+
+
+def test_should_stop_within_the_stop_distance_only():
+    approach = GoalApproach(stop_distance_m=0.7)
+    pose = Pose2D(1.0, 1.0, 0.0)
+    assert approach.should_stop(pose, np.array([[5.0, 5.0], [1.69, 1.0]]))
+    assert not approach.should_stop(pose, np.array([[1.71, 1.0]]))
+    assert not approach.should_stop(pose, np.empty((0, 2)))
+
+
+def open_field(occupancy: np.ndarray, agent_xy: tuple[float, float]) -> DistanceField:
+    return DistanceField(traversable_mask(occupancy), SPEC, Pose2D(*agent_xy, 0.0))
+
+
+def test_approach_target_is_reachable_within_the_stop_distance_and_nearest_the_agent():
+    occupancy = np.full(SPEC.shape, FREE, dtype=np.uint8)
+    field = open_field(occupancy, (1.025, 2.025))
+    goal = np.array([[4.025, 2.025]])
+    approach = GoalApproach()
+    cell = approach.approach_target(field, SPEC, goal)
+    assert cell is not None
+    x, y = SPEC.cell_to_world(*cell)
+    assert approach.should_stop(Pose2D(float(x), float(y), 0.0), goal)
+    assert np.isfinite(field.distance_at(*cell))
+    # Straight toward the goal, the first cell whose whole area is within 0.7 m of it: the cell
+    # centred at x = 3.375 (0.65 m from the goal; at x = 3.325 a corner would be 0.73 m away).
+    assert cell == (40, 67)
+    assert float(field.distance_at(*cell)) == pytest.approx(47 * CELL_M)
+
+
+def test_approach_target_reaches_the_edge_of_a_large_goal_object():
+    occupancy = np.full(SPEC.shape, FREE, dtype=np.uint8)
+    occupancy[30:51, 60:81] = OCCUPIED  # a 1 m table; its centre is 0.5 m inside it
+    field = open_field(occupancy, (1.025, 2.025))
+    rows, cols = np.nonzero(occupancy == OCCUPIED)
+    table_points = np.stack(SPEC.cell_to_world(rows, cols), axis=1)
+    approach = GoalApproach()
+    cell = approach.approach_target(field, SPEC, table_points)
+    assert cell is not None
+    assert traversable_mask(occupancy)[cell]
+    x, y = SPEC.cell_to_world(*cell)
+    assert approach.should_stop(Pose2D(float(x), float(y), 0.0), table_points)
+    assert approach.approach_target(field, SPEC, np.array([[3.525, 2.025]])) is None  # centre only
+
+
+def test_approach_target_behind_walls_is_none():
+    occupancy = np.full(SPEC.shape, FREE, dtype=np.uint8)
+    occupancy[60:90, 60] = OCCUPIED
+    occupancy[60:90, 89] = OCCUPIED
+    occupancy[60, 60:90] = OCCUPIED
+    occupancy[89, 60:90] = OCCUPIED
+    field = open_field(occupancy, (1.025, 1.025))
+    assert GoalApproach().approach_target(field, SPEC, np.array([[3.75, 3.75]])) is None
+    assert GoalApproach().approach_target(field, SPEC, np.empty((0, 2))) is None
