@@ -77,7 +77,7 @@ def _stack_env(args: argparse.Namespace) -> dict[str, str]:
 
 def _cmd_episode(args: argparse.Namespace) -> int:
     from shared.bus import open_session
-    from shared.episode_client import run_episode
+    from shared.episode_client import EpisodeRecorder, run_episode
     from shared.stack import Stack
 
     bus = BusSettings()
@@ -88,11 +88,17 @@ def _cmd_episode(args: argparse.Namespace) -> int:
         if started:
             log.info("started", extra={"processes": started})
         session = open_session(bus.router_endpoints, timeout_s=30)
+        recorder = EpisodeRecorder(session, bus.robot_id) if args.plot else None
         try:
             wall = time.monotonic()
             begun, result, status = run_episode(session, bus.robot_id, timeout_s=args.timeout_s,
                                                 **_episode_request(args))
             wall_s = time.monotonic() - wall
+            if recorder:
+                time.sleep(0.2)  # the last map message may trail the result
+                recorder.close()
+                recorder.draw(Path(args.plot), title=f"{args.method} {result.house} goal={result.goal_category} "
+                                                     f"success={result.success}")
         finally:
             session.close()
     finally:
@@ -178,6 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-index", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--timeout-s", type=float, default=900.0)
+    p.add_argument("--plot", default=None, help="draw the robot's final map and trajectory to this PNG")
     p.set_defaults(fn=_cmd_episode)
 
     p = sub.add_parser("up", help="start the router and every service and keep them running")

@@ -5,13 +5,14 @@ from __future__ import annotations
 import itertools
 import queue
 import time
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from shared.keys import EPISODE_CONTROL, Stream, key_expr
-from shared.messages import (DecodeError, EpisodeRequest, EpisodeResult, EpisodeStarted, EpisodeStatus, decode,
-                             encode)
+from shared.messages import (DecodeError, EpisodeRequest, EpisodeResult, EpisodeStarted, EpisodeStatus, Frontiers,
+                             MapGrid, Subgoal, decode, encode)
 
 _seq = itertools.count(1)
 
@@ -28,6 +29,59 @@ def start_episode(session: zenoh.Session, robot: str, timeout_s: float = 60.0, *
             return decode(reply.ok.payload.to_bytes(), EpisodeStarted)
         raise EpisodeError(f"sim refused the episode: {reply.err.payload.to_bytes().decode(errors='replace')}")
     raise EpisodeError("no sim answered the episode request (is the sim service up?)")
+
+
+class EpisodeRecorder:
+    """Keeps what is needed to draw an episode afterwards: the last map and frontiers, every pose."""
+
+    def __init__(self, session: zenoh.Session, robot: str) -> None:
+        self.last_grid: bytes | None = None
+        self.last_frontiers: bytes | None = None
+        self.subgoals: list[bytes] = []
+        self._subs = [
+            session.declare_subscriber(key_expr(robot, Stream.MAP_GRID), self._on_grid),
+            session.declare_subscriber(key_expr(robot, Stream.FRONTIERS), self._on_frontiers),
+            session.declare_subscriber(key_expr(robot, Stream.SUBGOAL),
+                                       lambda s: self.subgoals.append(s.payload.to_bytes())),
+        ]
+        self.poses: list[tuple[float, float]] = []
+
+    def _on_grid(self, sample: zenoh.Sample) -> None:
+        self.last_grid = sample.payload.to_bytes()
+        try:
+            pose = decode(self.last_grid, MapGrid).pose
+        except DecodeError:
+            return
+        self.poses.append((pose.x_m, pose.y_m))
+
+    def _on_frontiers(self, sample: zenoh.Sample) -> None:
+        self.last_frontiers = sample.payload.to_bytes()
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+
+    def draw(self, out_png: Path, title: str = "") -> Path | None:
+        from shared.plots import draw_episode_map
+
+        if self.last_grid is None:
+            return None
+        frontiers = decode(self.last_frontiers, Frontiers) if self.last_frontiers else None
+        subgoals = []
+        for payload in self.subgoals:
+            try:
+                subgoals.append(decode(payload, Subgoal))
+            except DecodeError:
+                continue
+        return draw_episode_map(decode(self.last_grid, MapGrid), frontiers, subgoals, self.poses, out_png, title)
+
+
+def _status_at(payload: bytes, episode_id: str, steps: int) -> bool:
+    try:
+        status = decode(payload, EpisodeStatus)
+    except DecodeError:
+        return False
+    return status.episode_id == episode_id and status.steps >= steps
 
 
 def run_episode(session: zenoh.Session, robot: str, timeout_s: float = 900.0, **request: Any
@@ -56,6 +110,11 @@ def run_episode(session: zenoh.Session, robot: str, timeout_s: float = 900.0, **
                 continue
             if result.episode_id == started.episode_id:
                 break
+        # the planner's last status may trail the sim's verdict by a moment
+        status_deadline = time.monotonic() + 1.0
+        while time.monotonic() < status_deadline and not any(_status_at(p, started.episode_id, result.steps)
+                                                             for p in statuses[-3:]):
+            time.sleep(0.02)
         last_status: dict[str, Any] = {}
         for payload in reversed(statuses):
             try:

@@ -177,6 +177,18 @@ def project_depth(
     raise UnknownBackendError(f"backend must be 'numpy' or 'torch', got {backend!r}")
 
 
+def _columns_blocked_near(depth_m: Any, camera: CameraModel) -> np.ndarray:
+    """Columns where a downward ray that should have met the floor within range read nothing.
+
+    Such a ray was stopped closer than the minimum depth (furniture right in front of the camera):
+    the column's other readings (a wall above it, say) must not free the floor behind it.
+    """
+    depth = depth_m.detach().cpu().numpy() if hasattr(depth_m, "detach") else np.asarray(depth_m)
+    floor_in_range = camera.row_tangents() < -camera.height_m / camera.max_depth_m
+    missing = ~((depth >= camera.min_depth_m) & (depth <= camera.max_depth_m))
+    return (missing & floor_in_range[:, None]).any(axis=0)
+
+
 class OccupancyGrid:
     """The obstacle map of one episode: uint8 cells coded UNKNOWN / FREE / OCCUPIED.
 
@@ -220,6 +232,7 @@ class OccupancyGrid:
         is_obstacle = (points.height_m >= obstacle_min_height_m) & (points.height_m <= max_height_m)
         self._mark_obstacles(points.x_m[is_obstacle], points.y_m[is_obstacle])
         free_range_m, nearest_obstacle_m = self._column_ranges(points, is_obstacle, camera)
+        free_range_m[_columns_blocked_near(depth_m, camera)] = 0.0
         self._close_wall_gaps(nearest_obstacle_m, pose, camera, max_wall_gap_m)
         self._fill_scan(free_range_m, pose, camera)
         self._clear_footprint(pose, agent_radius_m)

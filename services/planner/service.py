@@ -89,6 +89,9 @@ class PlannerService(ServiceShell):
         self.actions_total = Counter("lfg_planner_actions_total", "Actions sent", ["action"], registry=ctx.registry)
         self.incomplete = Counter("lfg_planner_incomplete_steps_total", "Steps decided without every input",
                                   registry=ctx.registry)
+        self.collisions_forgotten = Counter("lfg_planner_collision_maps_cleared_total",
+                                            "Collision patches dropped because they hid every frontier",
+                                            registry=ctx.registry)
         self.stale = Counter("lfg_planner_stale_inputs_total", "Inputs of other episodes or decided frames",
                              registry=ctx.registry)
         for stream, handler in ((Stream.TASK, self.on_task), (Stream.MAP_GRID, self.on_grid),
@@ -229,6 +232,13 @@ class PlannerService(ServiceShell):
         centers, pos, neg = self._cluster_scores(slot.clusters)
         cells = [f.cells - np.array([r0, c0], dtype=np.int32) for f in slot.frontiers.frontiers]
         choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
+        if choice is None and plan.collision_cells:
+            # Collision patches can wall the robot into a pocket; forget them before giving up.
+            plan.collision_cells.clear()
+            self.collisions_forgotten.inc()
+            field_ = DistanceField(traversable_mask(window, None, spec.cell_m, self.settings.robot_radius_m,
+                                                    self.settings.inflation_margin_m), spec, pose, known=window != 0)
+            choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
         if choice is None:
             if len(plan.goal_points):
                 plan.outcome = "stopped_unreachable"

@@ -55,7 +55,7 @@ class GeneratorParams:
     wall_gap_m: float = 0.05
     object_gap_m: float = 0.1
     robot_radius_m: float = 0.18
-    inflation_slack_m: float = 0.05
+    inflation_slack_m: float = 0.1
     object_reach_m: float = 0.5
     door_approach_m: float = 0.5
     table_corridor_m: float = 0.8
@@ -67,6 +67,8 @@ class GeneratorParams:
     center_clear_wall_band_m: float = 1.1
     scan_step_m: float = 0.1
     furnish_attempts: int = 4
+    type_swap_proposals: int = 30
+    type_swap_area_ratio: float = 1.5
     narrow_room_side_m: float = 3.2
 
 
@@ -387,21 +389,27 @@ def _shared_wall(a: _Rect, b: _Rect) -> _SharedWall | None:
     return None
 
 
-def _door_edges(rng: np.random.Generator, rects: list[_Rect], types: list[str], p: GeneratorParams
-                ) -> list[tuple[int, int, _SharedWall]] | None:
-    """Kruskal spanning tree over walls long enough for a door, plus sometimes one extra door."""
+def _door_walls(rects: list[_Rect], p: GeneratorParams) -> dict[tuple[int, int], _SharedWall]:
+    """Shared walls long enough for a door with its corner clearances, keyed by room index pair."""
     need = _ticks(p.door_width_range_m[0] + 2 * p.door_corner_clearance_m)
-    candidates = []
+    walls = {}
     for i in range(len(rects)):
         for j in range(i + 1, len(rects)):
             wall = _shared_wall(rects[i], rects[j])
             if wall is not None and wall.hi - wall.lo >= need:
-                cost = (DOOR_PASS_COST.get(types[i], 2.0) + DOOR_PASS_COST.get(types[j], 2.0)
-                        + DOOR_PAIR_PENALTY.get(frozenset({types[i], types[j]}), 0.0)
-                        + rng.uniform(0.0, DOOR_COST_NOISE))
-                candidates.append((cost, i, j, wall))
-    candidates.sort(key=lambda c: c[0])
-    parent = list(range(len(rects)))
+                walls[(i, j)] = wall
+    return walls
+
+
+def _door_cost(type_a: str, type_b: str) -> float:
+    return (DOOR_PASS_COST.get(type_a, 2.0) + DOOR_PASS_COST.get(type_b, 2.0)
+            + DOOR_PAIR_PENALTY.get(frozenset({type_a, type_b}), 0.0))
+
+
+def _spanning_tree(n: int, costs: dict[tuple[int, int], float]) -> tuple[list[tuple[int, int]], float,
+                                                                           list[tuple[int, int]]]:
+    """Kruskal: (tree edges, total cost, unused edges); the tree is short of n - 1 edges if disconnected."""
+    parent = list(range(n))
 
     def root(k: int) -> int:
         while parent[k] != k:
@@ -409,19 +417,59 @@ def _door_edges(rng: np.random.Generator, rects: list[_Rect], types: list[str], 
             k = parent[k]
         return k
 
-    tree, spare = [], []
-    for cost, i, j, wall in candidates:
+    tree, spare, total = [], [], 0.0
+    for (i, j), cost in sorted(costs.items(), key=lambda item: item[1]):
         ri, rj = root(i), root(j)
         if ri != rj:
             parent[ri] = rj
-            tree.append((i, j, wall))
-        elif types[i] in EXTRA_DOOR_ROOM_TYPES and types[j] in EXTRA_DOOR_ROOM_TYPES:
-            spare.append((i, j, wall))
+            tree.append((i, j))
+            total += cost
+        else:
+            spare.append((i, j))
+    return tree, total, spare
+
+
+def _arrange_room_types(rng: np.random.Generator, rects: list[_Rect], types: list[str],
+                        walls: dict[tuple[int, int], _SharedWall], p: GeneratorParams) -> list[str]:
+    """Swap the types of similar-sized rooms while that makes the floor plan cheaper to walk.
+
+    The cost is the spanning tree of door costs: a kitchen next to the living room, bathrooms and
+    bedrooms off a hallway rather than on the way to other rooms.
+    """
+    types = list(types)
+    movable = [k for k, t in enumerate(types) if t not in ("hallway", "living room")]
+    if len(movable) < 2:
+        return types
+
+    def cost(candidate: list[str]) -> float:
+        return _spanning_tree(len(rects), {e: _door_cost(candidate[e[0]], candidate[e[1]]) for e in walls})[1]
+
+    best = cost(types)
+    for _ in range(p.type_swap_proposals):
+        i, j = rng.choice(movable, size=2, replace=False)
+        ratio = rects[i].area / rects[j].area
+        if types[i] == types[j] or not 1 / p.type_swap_area_ratio <= ratio <= p.type_swap_area_ratio:
+            continue
+        swapped = list(types)
+        swapped[i], swapped[j] = swapped[j], swapped[i]
+        new_cost = cost(swapped)
+        if new_cost < best - 1e-9:
+            types, best = swapped, new_cost
+    return types
+
+
+def _door_edges(rng: np.random.Generator, rects: list[_Rect], types: list[str],
+                walls: dict[tuple[int, int], _SharedWall], p: GeneratorParams
+                ) -> list[tuple[int, int, _SharedWall]] | None:
+    """Cheapest spanning tree of (noisy) door costs, plus sometimes one extra door between open rooms."""
+    costs = {e: _door_cost(types[e[0]], types[e[1]]) + rng.uniform(0.0, DOOR_COST_NOISE) for e in walls}
+    tree, _, spare = _spanning_tree(len(rects), costs)
     if len(tree) != len(rects) - 1:
         return None
+    spare = [e for e in spare if types[e[0]] in EXTRA_DOOR_ROOM_TYPES and types[e[1]] in EXTRA_DOOR_ROOM_TYPES]
     if spare and rng.random() < p.extra_door_probability:
         tree.append(spare[int(rng.integers(len(spare)))])
-    return tree
+    return [(i, j, walls[(i, j)]) for i, j in tree]
 
 
 def _door_segment(rng: np.random.Generator, wall: _SharedWall, p: GeneratorParams
@@ -851,8 +899,9 @@ def _try_house(rng: np.random.Generator, name: str, p: GeneratorParams) -> House
     if layout is None:
         return None
     rects, hallway = layout
-    types = _assign_room_types(rng, rects, hallway, p)
-    edges = _door_edges(rng, rects, types, p)
+    walls = _door_walls(rects, p)
+    types = _arrange_room_types(rng, rects, _assign_room_types(rng, rects, hallway, p), walls, p)
+    edges = _door_edges(rng, rects, types, walls, p)
     if edges is None:
         return None
     ids = [f"r{k}" for k in range(len(rects))]
