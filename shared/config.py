@@ -124,4 +124,6 @@ class PlannerSettings(_Settings):
     turn_threshold_deg: float = Field(15.0, gt=0)
     stop_distance_m: float = Field(0.7, gt=0, description="STOP this close to a mapped goal object")
     collision_min_progress_m: float = Field(0.2, ge=0)
+    target_reached_m: float = Field(0.5, gt=0, description="a frontier target this close is done with")
+    turn_deg: float = Field(30.0, gt=0, le=180, description="the robot's turn step (a full turn = 360/turn_deg)")
     inputs_wait_s: float = Field(2.0, ge=0, description="how long a step waits for all map messages")

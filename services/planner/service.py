@@ -62,6 +62,9 @@ class EpisodePlan:
     unreachable_goal_steps: int = 0
     outcome: str = "running"
     decided: set[int] = field(default_factory=set)
+    exhausted_targets: list[tuple[float, float]] = field(default_factory=list)
+    near_target_steps: int = 0
+    scan_turns: int = 0
     last_subgoal: dict[str, Any] = field(default_factory=dict)
 
 
@@ -79,6 +82,7 @@ class PlannerService(ServiceShell):
         self.finished: set[str] = set()
         self.inputs: dict[int, _StepInputs] = {}
         self.scores: dict[str, tuple[float, float]] = {}  # cluster key -> (pos, neg) for the current goal
+        self._full_turn_steps = int(np.ceil(360.0 / settings.turn_deg))
         self.decision_s: deque[float] = deque(maxlen=10_000)
 
     def setup(self, ctx: ServiceContext) -> None:
@@ -230,7 +234,9 @@ class PlannerService(ServiceShell):
             plan.unreachable_goal_steps += 1
 
         centers, pos, neg = self._cluster_scores(slot.clusters)
-        cells = [f.cells - np.array([r0, c0], dtype=np.int32) for f in slot.frontiers.frontiers]
+        self._note_reached_target(pose)
+        cells = [self._unexhausted(f.cells, full_spec) - np.array([r0, c0], dtype=np.int64)
+                 for f in slot.frontiers.frontiers]
         choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
         if choice is None and plan.collision_cells:
             # Collision patches can wall the robot into a pocket; forget them before giving up.
@@ -239,14 +245,41 @@ class PlannerService(ServiceShell):
             field_ = DistanceField(traversable_mask(window, None, spec.cell_m, self.settings.robot_radius_m,
                                                     self.settings.inflation_margin_m), spec, pose, known=window != 0)
             choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
+        if choice is None and plan.scan_turns < self._full_turn_steps:
+            # Nothing reachable in view (the first frame may face a wall): look all around first.
+            plan.scan_turns += 1
+            return Action.TURN_LEFT, {**none, "mode": "recover"}
         if choice is None:
             if len(plan.goal_points):
                 plan.outcome = "stopped_unreachable"
             return Action.STOP, none
+        plan.scan_turns = 0
         frontier = slot.frontiers.frontiers[choice.index]
         return self._follow(field_, spec, pose, choice.target_cell), {
             **none, "mode": "explore", "frontier_id": frontier.id, "h": float(choice.h[choice.index]),
             **self._target_xy(spec, choice.target_cell)}
+
+    def _note_reached_target(self, pose: Pose2D) -> None:
+        """A frontier target the robot stands at but which is still a frontier cannot be cleared by
+        looking (a cell hidden under a wall's edge, say): exclude it, or FBE shuttles between two."""
+        plan = self.plan
+        target = plan.last_subgoal
+        near = target.get("mode") == "explore" and target.get("target_x_m") is not None and \
+            np.hypot(target["target_x_m"] - pose.x_m, target["target_y_m"] - pose.y_m) <= self.settings.target_reached_m
+        plan.near_target_steps = plan.near_target_steps + 1 if near else 0
+        # a full turn on the spot has not cleared it: looking cannot clear it
+        if plan.near_target_steps >= self._full_turn_steps:
+            plan.exhausted_targets.append((target["target_x_m"], target["target_y_m"]))
+            plan.near_target_steps = 0
+
+    def _unexhausted(self, cells: np.ndarray, spec: GridSpec) -> np.ndarray:
+        if not self.plan.exhausted_targets:
+            return cells.astype(np.int64)
+        xs, ys = spec.cell_to_world(cells[:, 0], cells[:, 1])
+        targets = np.asarray(self.plan.exhausted_targets)
+        gap2 = (xs[:, None] - targets[None, :, 0]) ** 2 + (ys[:, None] - targets[None, :, 1]) ** 2
+        keep = gap2.min(axis=1) > self.settings.target_reached_m ** 2
+        return cells[keep].astype(np.int64)
 
     def _cluster_scores(self, clusters: Clusters) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cluster centres with their (pos, neg); NaN marks a cluster no scorer has answered for yet."""

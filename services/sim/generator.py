@@ -603,11 +603,20 @@ class _RoomFurnisher:
         reach = self.inflate_m + self.params.object_reach_m
         for b in boxes:
             g = _grow(b, reach)
-            if not region[self._index_range(self.ys, g[1], g[3]), self._index_range(self.xs, g[0], g[2])].any():
+            rows, cols = self._index_range(self.ys, g[1], g[3]), self._index_range(self.xs, g[0], g[2])
+            dx = np.maximum(np.maximum(b[0] - self.xs[cols], self.xs[cols] - b[2]), 0.0)
+            dy = np.maximum(np.maximum(b[1] - self.ys[rows], self.ys[rows] - b[3]), 0.0)
+            near = np.hypot(dy[:, None], dx[None, :]) <= reach  # Euclidean, not the square window
+            if not (region[rows, cols] & near).any():
                 return False
         return True
 
-    def fits(self, boxes: list[Box], keep_center_clear: bool, ignore_keep_out: bool = False) -> bool:
+    def fits(self, boxes: list[Box], keep_center_clear: bool) -> bool:
+        """Clear of walls, objects and zones, and the room stays navigable with the boxes added."""
+        return self.clear(boxes, keep_center_clear) and self.navigable([q.box for q in self.placed] + boxes)
+
+    def clear(self, boxes: list[Box], keep_center_clear: bool) -> bool:
+        """The cheap checks: inside the room, 0.1 m from other objects, off door zones and kept areas."""
         x0, y0, x1, y1 = self.rect
         gap = self.params.wall_gap_m - 1e-6
         for b in boxes:
@@ -619,9 +628,9 @@ class _RoomFurnisher:
                 return False
             if keep_center_clear and _boxes_overlap(b, self.center_zone):
                 return False
-            if not ignore_keep_out and any(_boxes_overlap(b, z) for z in self.keep_out):
+            if any(_boxes_overlap(b, z) for z in self.keep_out):
                 return False
-        return self.navigable([q.box for q in self.placed] + boxes)
+        return True
 
     # -- candidates ------------------------------------------------------------------------------
     def _size(self, rule: FurnitureRule) -> tuple[float, float, float]:
@@ -769,46 +778,63 @@ class _RoomFurnisher:
         return slots
 
     def place_table(self, rule: FurnitureRule) -> bool:
-        """Table with chairs in the centre and a free corridor around them, else against a wall."""
+        """Table with chairs in the centre and a free corridor around them, else against a wall.
+
+        Tries the larger tables and more chairs first; the centre is drawn from the range where the
+        group and its corridor fit inside the room.
+        """
         x0, y0, x1, y1 = self.rect
         chairs_wanted = int(self.rng.integers(rule.chairs[0], rule.chairs[1] + 1))
         corridor = self.params.table_corridor_m
-        for attempt in range(self.params.placement_attempts):
-            w, d, h = rule.sizes[min(attempt // 6, len(rule.sizes) - 1)]
-            n_chairs = max(2, chairs_wanted - attempt // 12)
-            yaw = 0.0 if (x1 - x0) >= (y1 - y0) else math.pi / 2
-            jitter = self.rng.uniform(-0.3, 0.3, 2)
-            table = _Candidate(((x0 + x1) / 2 + jitter[0], (y0 + y1) / 2 + jitter[1]), w, d, yaw, None, 0.0, h)
-            chairs = self._chair_slots(table)[:n_chairs]
-            boxes = [table.box()] + [c.box() for c in chairs]
-            group = _union(boxes)
-            inner = (x0 + corridor, y0 + corridor, x1 - corridor, y1 - corridor)
-            if group[0] < inner[0] or group[1] < inner[1] or group[2] > inner[2] or group[3] > inner[3]:
-                continue
-            if any(_boxes_overlap(_grow(group, corridor), q.box) for q in self.placed):
-                continue
-            if self.fits(boxes, keep_center_clear=False):
-                self._commit(rule.category, table)
-                for c in chairs:
-                    self._commit("chair", c)
-                self.keep_out.append(_grow(group, corridor))
-                return True
+        long_yaw = 0.0 if (x1 - x0) >= (y1 - y0) else math.pi / 2
+        tries_per_layout = 4
+        for n_chairs in range(chairs_wanted, 1, -1):
+            for w, d, h in rule.sizes:
+                for yaw in (long_yaw, long_yaw + math.pi / 2 - 2 * long_yaw):
+                    probe = _Candidate((0.0, 0.0), w, d, yaw, None, 0.0, h)
+                    chairs = self._chair_slots(probe)[:n_chairs]
+                    group = _union([probe.box()] + [c.box() for c in chairs])
+                    lo_x, hi_x = x0 + corridor - group[0], x1 - corridor - group[2]
+                    lo_y, hi_y = y0 + corridor - group[1], y1 - corridor - group[3]
+                    if lo_x > hi_x or lo_y > hi_y:
+                        continue
+                    for _ in range(tries_per_layout):
+                        cx, cy = self.rng.uniform(lo_x, hi_x), self.rng.uniform(lo_y, hi_y)
+                        table = _Candidate((cx, cy), w, d, yaw, None, 0.0, h)
+                        placed_chairs = self._chair_slots(table)[:n_chairs]
+                        boxes = [table.box()] + [c.box() for c in placed_chairs]
+                        moved = (group[0] + cx, group[1] + cy, group[2] + cx, group[3] + cy)
+                        if any(_boxes_overlap(_grow(moved, corridor), q.box) for q in self.placed):
+                            continue
+                        if self.fits(boxes, keep_center_clear=False):
+                            self._commit(rule.category, table)
+                            for c in placed_chairs:
+                                self._commit("chair", c)
+                            self.keep_out.append(_grow(moved, corridor))
+                            return True
         return self._place_table_at_wall(rule, chairs_wanted)
 
     def _place_table_at_wall(self, rule: FurnitureRule, chairs_wanted: int) -> bool:
-        for attempt in range(self.params.placement_attempts):
-            w, d, h = rule.sizes[-1]
-            side = self._random_side(w)
-            if side is None:
-                return False
-            length = self.wall(side)[3]
-            table = self.on_wall(side, self.rng.uniform(self.params.wall_gap_m + w / 2,
-                                                       length - self.params.wall_gap_m - w / 2), w, d, h)
+        """Fallback for rooms too small for a free-standing table: against a wall, at the spot where
+        the most chairs fit (a table with one chair hardly says 'dining')."""
+        options = []
+        for w, d, h in rule.sizes[-2:]:
+            for side in range(4):
+                length = self.wall(side)[3]
+                lo, hi = self.params.wall_gap_m + w / 2, length - self.params.wall_gap_m - w / 2
+                for along in np.arange(lo, hi + 1e-9, self.params.scan_step_m):
+                    table = self.on_wall(side, float(along), w, d, h)
+                    if not self.clear([table.box()], keep_center_clear=False):
+                        continue
+                    chairs = [c for c in self._chair_slots(table) if self.clear([c.box()], keep_center_clear=False)]
+                    options.append((min(len(chairs), chairs_wanted), self.rng.random(), table, chairs))
+        options.sort(key=lambda o: (-o[0], o[1]))
+        for _, _, table, chairs in options[: self.params.placement_attempts]:
             if not self.fits([table.box()], keep_center_clear=False):
                 continue
             self._commit(rule.category, table)
             placed_chairs = 0
-            for chair in self._chair_slots(table):
+            for chair in chairs:
                 if placed_chairs < chairs_wanted and self.fits([chair.box()], keep_center_clear=False):
                     self._commit("chair", chair)
                     placed_chairs += 1

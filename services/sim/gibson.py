@@ -101,7 +101,10 @@ def load_gibson_world(path: str | Path, agent_radius_m: float = AGENT_RADIUS_M,
     channels = sem_map > 0
 
     objects = channels[1:].any(axis=0)
-    navigable = channels[0] & ~objects
+    # The floor channel has single-cell holes (sensor noise in the source maps); a robot would not be
+    # stopped by them, so close them before using the channel as the navigable area.
+    floor = cv2.morphologyEx(channels[0].astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
+    navigable = floor & ~objects
     # Physical open floor: the navigable area widened by the agent radius, minus object footprints.
     off_floor_dist_cells = cv2.distanceTransform((~navigable).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     open_floor = (off_floor_dist_cells * cell_m <= agent_radius_m) & ~objects
