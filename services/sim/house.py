@@ -238,6 +238,37 @@ def segment_on_outline(segment: np.ndarray, vertices: np.ndarray, tolerance_m: f
     return covered_to >= length - tolerance_m
 
 
+def wall_segments(house: House, tolerance_m: float = WALL_TOLERANCE_M) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Room outline edges with the door openings cut out: the walls to draw, render and rasterise.
+
+    Shared walls appear once per room (twice in all); each copy has the door gap cut out.
+    """
+    doors = [np.asarray(d.segment, dtype=np.float64) for d in house.doors]
+    pieces: list[tuple[np.ndarray, np.ndarray]] = []
+    for room in house.rooms:
+        verts = room.vertices()
+        for a, b in zip(verts, np.roll(verts, -1, axis=0)):
+            length = float(np.hypot(*(b - a)))
+            if length <= 0:
+                continue
+            u = (b - a) / length
+            n = np.array([-u[1], u[0]])
+            cuts = []
+            for seg in doors:
+                if np.all(np.abs((seg - a) @ n) <= tolerance_m):
+                    t = np.sort((seg - a) @ u)
+                    if t[1] > 0 and t[0] < length:
+                        cuts.append((max(t[0], 0.0), min(t[1], length)))
+            start = 0.0
+            for lo, hi in sorted(cuts):
+                if lo > start:
+                    pieces.append((a + u * start, a + u * lo))
+                start = max(start, hi)
+            if start < length:
+                pieces.append((a + u * start, b))
+    return pieces
+
+
 # ----------------------------------------------------------------------------------------------------
 # Validation
 

@@ -18,7 +18,9 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Polygon
 
-from services.sim.house import WALL_TOLERANCE_M, House
+from services.sim.house import House, wall_segments
+
+__all__ = ["draw_house", "room_colour", "wall_segments"]
 
 ROOM_COLOURS = {
     "living room": "#f6d8a8",
@@ -47,34 +49,6 @@ def room_colour(room_type: str, unknown_types: Sequence[str] = ()) -> str:
     return UNKNOWN_ROOM_COLOURS[index % len(UNKNOWN_ROOM_COLOURS)]
 
 
-def wall_segments(house: House, tolerance_m: float = WALL_TOLERANCE_M) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Room outline edges with the door openings cut out: the walls a renderer should draw."""
-    doors = [np.asarray(d.segment, dtype=np.float64) for d in house.doors]
-    pieces: list[tuple[np.ndarray, np.ndarray]] = []
-    for room in house.rooms:
-        verts = room.vertices()
-        for a, b in zip(verts, np.roll(verts, -1, axis=0)):
-            length = float(np.hypot(*(b - a)))
-            if length <= 0:
-                continue
-            u = (b - a) / length
-            n = np.array([-u[1], u[0]])
-            cuts = []
-            for seg in doors:
-                if np.all(np.abs((seg - a) @ n) <= tolerance_m):
-                    t = np.sort((seg - a) @ u)
-                    if t[1] > 0 and t[0] < length:
-                        cuts.append((max(t[0], 0.0), min(t[1], length)))
-            start = 0.0
-            for lo, hi in sorted(cuts):
-                if lo > start:
-                    pieces.append((a + u * start, a + u * lo))
-                start = max(start, hi)
-            if start < length:
-                pieces.append((a + u * start, b))
-    return pieces
-
-
 def draw_house(house: House, out_png: str | Path, trajectory_xy: Sequence[Sequence[float]] | np.ndarray | None = None,
                start: Sequence[float] | None = None, goal_category: str | None = None,
                title: str | None = None) -> Path:
@@ -86,8 +60,9 @@ def draw_house(house: House, out_png: str | Path, trajectory_xy: Sequence[Sequen
     xmin, ymin, xmax, ymax = house.bounds()
     pad = 0.6
     width_m, height_m = xmax - xmin + 2 * pad, ymax - ymin + 2 * pad
-    fig = Figure(figsize=(max(4.0, width_m * PIXELS_PER_METRE / 100 + 2.6), max(3.0, height_m * PIXELS_PER_METRE / 100)),
-                 dpi=100)
+    legend_width_in = 2.6
+    fig = Figure(figsize=(max(4.0, width_m * PIXELS_PER_METRE / 100 + legend_width_in),
+                          max(3.0, height_m * PIXELS_PER_METRE / 100)), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     unknown = [t for t in dict.fromkeys(r.type for r in house.rooms) if t not in ROOM_COLOURS]

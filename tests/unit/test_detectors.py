@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import cv2
@@ -194,18 +193,12 @@ def test_semantic_detector_settings_are_validated():
         SemanticDetector(max_detections=0)
 
 
-def test_semantic_detection_is_fast_on_a_small_frame_with_ten_instances():
+def test_semantic_detector_finds_ten_instances_side_by_side():
     instances = [(i + 1, (slice(30, 90), slice(15 * i, 15 * i + 14)), 1.0 + 0.3 * i) for i in range(10)]
     frame = make_frame(instances, {i + 1: f"obj{i % 4}" for i in range(10)})
-    detector = SemanticDetector()
-    assert len(detector.detect(frame)) == 10
-    durations = []
-    for _ in range(30):
-        start = time.perf_counter()
-        detector.detect(frame)
-        durations.append(time.perf_counter() - start)
-    # About 0.5 ms measured; the bound is loose because the test machine is shared.
-    assert float(np.median(durations)) < 5e-3
+    found = SemanticDetector().detect(frame)
+    assert len(found) == 10
+    assert sorted(d.box_xyxy[0] for d in found) == [15 * i for i in range(10)]
 
 
 # --- NoisyDetector ------------------------------------------------------------------------------

@@ -11,7 +11,8 @@ from scipy import ndimage
 
 from services.sim.generator import GOAL_CATEGORIES, generate_house
 from services.sim.house import House, house_to_dict, points_in_polygon, validate_house
-from services.sim.house_plot import draw_house, wall_segments
+from services.sim.house import wall_segments
+from services.sim.house_plot import draw_house
 
 SEEDS = range(30)
 ROBOT_RADIUS_M = 0.18
@@ -208,7 +209,9 @@ def free_space(house: House) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[
     for a, b in wall_segments(house):
         steps = int(np.ceil(np.hypot(*(b - a)) / (CELL_M / 4))) + 1
         pts = a[None, :] + np.linspace(0, 1, steps)[:, None] * (b - a)[None, :]
-        obstacle[((pts[:, 1] - origin[1]) // CELL_M).astype(int), ((pts[:, 0] - origin[0]) // CELL_M).astype(int)] = True
+        rows_hit = ((pts[:, 1] - origin[1]) // CELL_M).astype(int)
+        cols_hit = ((pts[:, 0] - origin[0]) // CELL_M).astype(int)
+        obstacle[rows_hit, cols_hit] = True
     for box in boxes(house):
         c0, c1 = np.searchsorted(xs, box[0]), np.searchsorted(xs, box[2])
         r0, r1 = np.searchsorted(ys, box[1]), np.searchsorted(ys, box[3])

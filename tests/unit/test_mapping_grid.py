@@ -286,3 +286,17 @@ def test_depth_step_between_two_surfaces_is_not_closed(spec: GridSpec) -> None:
         assert grid.cells[cell_at(spec, x_m, -0.03)] == FREE
     assert grid.cells[cell_at(spec, 4.02, -1.0)] == OCCUPIED
     assert grid.cells[cell_at(spec, 2.02, 1.0)] == OCCUPIED
+
+
+def test_furniture_closer_than_min_depth_frees_nothing_behind_the_wall_above_it():
+    """A low object right in front of the camera reads no depth, the wall above it does: the floor
+    beyond that wall must stay unknown (regression: it was freed up to the maximum depth)."""
+    camera = CameraModel(width_px=32, height_px=24)
+    depth = np.zeros((24, 32), dtype=np.float32)
+    horizon_rows = camera.row_tangents() > 0.02
+    depth[horizon_rows, :] = 1.0  # a wall 1 m ahead, seen only above the horizon
+    grid = OccupancyGrid(grid_spec_around(0.0, 0.0, size_m=12.0))
+    grid.integrate(depth, Pose2D(0.0, 0.0, 0.0), camera)
+    rows, cols = np.nonzero(grid.cells == FREE)
+    xs, _ = grid.spec.cell_to_world(rows, cols)
+    assert xs.max() < 0.5

@@ -1,0 +1,51 @@
+# LFG-Nav. `make demo` runs one episode end to end; `make test` runs the test suite.
+# Both set up a virtual environment on first use (.venv, pinned versions from pyproject.toml).
+
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export PYTHONPATH := $(CURDIR)
+
+SEED ?= 1
+WORLD ?= procedural
+METHOD ?= fbe
+
+.PHONY: setup demo test test-slow bench up router sim perception mapping planner compose-check clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	# torch 2.13.0 CPU wheel first, so nothing pulls a CUDA build
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m shared.cli episode --method $(METHOD) --world $(WORLD) --seed $(SEED) --plot runs/demo/episode.png
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
+
+bench: $(STAMP)
+	$(PY) -m shared.cli bench --episodes 3 --frame-size 160x120
+
+up: $(STAMP)
+	$(PY) -m shared.cli up
+
+# Each service natively against a router started from Python (`make router` in another shell).
+router: $(STAMP)
+	$(PY) -m shared.router
+sim perception mapping planner: $(STAMP)
+	$(PY) -m services.$@
+
+compose-check: $(STAMP)
+	$(PY) -m pytest -q tests/unit/test_deploy.py
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

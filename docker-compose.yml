@@ -1,0 +1,76 @@
+# LFG-Nav services. Profiles:
+#   sim    - everything on one machine with the simulated robot (router, sim, perception, mapping, planner)
+#   robot  - the robot: router (TLS link for the laptop, ACL), perception, mapping, planner, sim as robot stand-in
+#   laptop - the laptop: its own router linked to the robot's, and the LLM service (a later issue)
+x-service: &service
+  build: { context: ., dockerfile: deploy/Dockerfile }
+  image: lfg-nav:latest
+  restart: unless-stopped
+  environment: &env
+    LFG_ROBOT_ID: ${LFG_ROBOT_ID:-r1}
+    LFG_ROUTER: tcp/router:7447
+    LFG_HTTP_HOST: 0.0.0.0
+    LFG_LOG_LEVEL: ${LFG_LOG_LEVEL:-INFO}
+
+services:
+  router:
+    image: eclipse/zenoh:1.10.2
+    profiles: ["sim"]
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes: ["./deploy/router-local.json5:/etc/zenoh/router.json5:ro"]
+    ports: ["7447:7447"]
+
+  router-robot:
+    image: eclipse/zenoh:1.10.2
+    profiles: ["robot"]
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes: ["./deploy/router-robot.json5:/etc/zenoh/router.json5:ro"]
+    ports: ["7448:7448"]
+    networks: { default: { aliases: ["router"] } }
+
+  router-laptop:
+    image: eclipse/zenoh:1.10.2
+    profiles: ["laptop"]
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes: ["./deploy/router-laptop.json5:/etc/zenoh/router.json5:ro"]
+    networks: { default: { aliases: ["router"] } }
+
+  sim:
+    <<: *service
+    profiles: ["sim", "robot"]
+    command: ["python", "-m", "services.sim"]
+    environment:
+      <<: *env
+      LFG_SIM_HTTP_PORT: "8101"
+      LFG_SIM_MODE: ${LFG_SIM_MODE:-lockstep}
+      LFG_SIM_GIBSON_DIR: /data/gibson-semmap
+    volumes: ["${LFG_GIBSON_DIR:-./data/gibson-semmap}:/data/gibson-semmap:ro"]
+    ports: ["8101:8101"]
+
+  perception:
+    <<: *service
+    profiles: ["sim", "robot"]
+    command: ["python", "-m", "services.perception"]
+    environment:
+      <<: *env
+      LFG_PERCEPTION_HTTP_PORT: "8102"
+    ports: ["8102:8102"]
+
+  mapping:
+    <<: *service
+    profiles: ["sim", "robot"]
+    command: ["python", "-m", "services.mapping"]
+    environment:
+      <<: *env
+      LFG_MAPPING_HTTP_PORT: "8103"
+    ports: ["8103:8103"]
+
+  planner:
+    <<: *service
+    profiles: ["sim", "robot"]
+    command: ["python", "-m", "services.planner"]
+    environment:
+      <<: *env
+      LFG_PLANNER_HTTP_PORT: "8105"
+      LFG_PLANNER_METHOD: ${LFG_PLANNER_METHOD:-fbe}
+    ports: ["8105:8105"]

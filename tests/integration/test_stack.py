@@ -1,0 +1,152 @@
+"""The whole search loop over a real router, every service in its own process."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+
+import httpx
+import msgpack
+import numpy as np
+import pytest
+
+from services.sim.generator import generate_house
+from services.sim.house import save_house
+from shared.episode_client import run_episode
+from shared.keys import Stream, key_expr, stream_of
+
+pytestmark = pytest.mark.integration
+
+ROBOT = "it1"
+MAX_STEPS = 200
+
+
+def _metric(stack, service: str, name: str) -> float:
+    text = httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/metrics", timeout=5).text
+    return sum(float(line.rsplit(" ", 1)[1]) for line in text.splitlines()
+               if line.startswith(name) and not line.startswith("#"))
+
+
+class FlowCounter:
+    """Counts every message on the robot's streams during an episode."""
+
+    def __init__(self, session) -> None:
+        self.counts: Counter[Stream] = Counter()
+        self._sub = session.declare_subscriber(f"lfg/{ROBOT}/**", self._on)
+
+    def _on(self, sample) -> None:
+        try:
+            self.counts[stream_of(str(sample.key_expr))] += 1
+        except ValueError:
+            pass
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def test_services_answer_health_state_and_metrics(stack):
+    for service, port in stack.http_ports.items():
+        base = f"http://127.0.0.1:{port}"
+        health = httpx.get(f"{base}/healthz", timeout=5).json()
+        assert health["service"] == service and health["bus_connected"] is True
+        assert httpx.get(f"{base}/state", timeout=5).json()["service"] == service
+        assert "lfg_messages_received_total" in httpx.get(f"{base}/metrics", timeout=5).text
+
+
+def test_fbe_episode_on_a_generated_house_runs_to_the_end_with_every_stream_flowing(stack, session):
+    flow = FlowCounter(session)
+    started, result, status = run_episode(session, ROBOT, timeout_s=300, world="procedural", seed=4,
+                                          max_steps=MAX_STEPS)
+    time.sleep(0.3)
+    flow.close()
+    assert result.episode_id == started.episode_id
+    assert result.end_reason in ("stop", "max_steps")
+    assert 0 < result.steps <= MAX_STEPS
+    assert 0.0 <= result.spl <= 1.0 and (result.spl > 0) == result.success
+    # lockstep: one frame per step (plus the first), and each frame goes through every stage
+    assert flow.counts[Stream.ACTION] == result.steps
+    assert flow.counts[Stream.FRAME] >= result.steps
+    for stream in (Stream.DETECTIONS, Stream.MAP_GRID, Stream.FRONTIERS, Stream.CLUSTERS):
+        assert flow.counts[stream] >= result.steps, stream
+    assert flow.counts[Stream.TASK] == 1 and flow.counts[Stream.RESULT] == 1
+    assert status["planner_steps"] == result.steps
+
+
+def test_episode_in_a_house_file_runs_to_the_end(stack, session, tmp_path):
+    path = tmp_path / "house.json"
+    save_house(generate_house(11), path)
+    _, result, _ = run_episode(session, ROBOT, timeout_s=300, world="file", house=str(path), seed=0,
+                               max_steps=MAX_STEPS)
+    assert result.house == "gen-11"
+    assert result.end_reason in ("stop", "max_steps") and result.steps > 0
+
+
+def test_same_seed_gives_the_same_episode(stack, session):
+    outcomes = []
+    for _ in range(2):
+        _, result, _ = run_episode(session, ROBOT, timeout_s=300, world="procedural", seed=7, max_steps=60)
+        outcomes.append((result.goal_category, result.steps, round(result.path_length_m, 6), result.success,
+                         round(result.geodesic_start_m, 6)))
+    assert outcomes[0] == outcomes[1]
+
+
+def _frame_like(**overrides) -> bytes:
+    """A frame-shaped payload with one thing wrong, to exercise the validation path past msgpack."""
+    body = {"kind": "frame", "schema_version": 1, "robot_id": ROBOT, "seq": 1, "stamp_s": 1.0, "episode_id": "x",
+            "frame_id": 0, "step": 0, "pose": {"x_m": 0.0, "y_m": 0.0, "yaw_rad": 0.0},
+            "camera": {"width_px": 16, "height_px": 12, "hfov_deg": 79.0, "height_m": 0.88, "min_depth_m": 0.5,
+                       "max_depth_m": 5.0},
+            "rgb": {"dtype": "uint8", "shape": [12, 16, 3], "data": bytes(12 * 16 * 3)},
+            "depth": {"dtype": "float32", "shape": [12, 16], "data": np.ones((12, 16), np.float32).tobytes()},
+            "semantic": {"dtype": "int32", "shape": [12, 16], "data": bytes(12 * 16 * 4)},
+            "instance_labels": {}}
+    body.update(overrides)
+    return msgpack.packb(body, use_bin_type=True)
+
+
+MALFORMED = [
+    b"",
+    b"\xc1\xff not msgpack",
+    msgpack.packb([1, 2, 3]),
+    msgpack.packb({"kind": "action", "schema_version": 99}),
+    _frame_like(pose={"x_m": float("nan"), "y_m": 0.0, "yaw_rad": 0.0}),
+    _frame_like(depth={"dtype": "float32", "shape": [5, 5], "data": bytes(100)}),
+    _frame_like(schema_version=2),
+    _frame_like(robot_id="someone-else"),
+    b"\x00" * (17 * 1024 * 1024),
+]
+INPUTS = [Stream.FRAME, Stream.TASK, Stream.DETECTIONS, Stream.MAP_GRID, Stream.FRONTIERS, Stream.CLUSTERS,
+          Stream.GOAL_SIGHTING, Stream.SCORES, Stream.ACTION]
+
+
+def test_malformed_messages_on_every_input_topic_do_not_stop_an_episode(stack, session):
+    rejected_before = {s: _metric(stack, s, "lfg_messages_rejected_total") for s in stack.http_ports}
+    stop = threading.Event()
+
+    def flood() -> None:
+        publishers = [session.declare_publisher(key_expr(ROBOT, s)) for s in INPUTS]
+        while not stop.is_set():
+            for publisher in publishers:
+                for payload in MALFORMED:
+                    publisher.put(payload)
+            time.sleep(0.05)
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    flooder.start()
+    try:
+        _, result, _ = run_episode(session, ROBOT, timeout_s=300, world="procedural", seed=4, max_steps=MAX_STEPS)
+    finally:
+        stop.set()
+        flooder.join(timeout=10)
+    assert result.end_reason in ("stop", "max_steps") and result.steps > 0
+    for service in stack.http_ports:
+        assert _metric(stack, service, "lfg_messages_rejected_total") > rejected_before[service], service
+        assert httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/healthz", timeout=5).status_code == 200
+
+
+def test_an_unknown_house_is_refused_with_a_clear_error(stack, session):
+    from shared.episode_client import EpisodeError, start_episode
+
+    with pytest.raises(EpisodeError, match="no house file"):
+        start_episode(session, ROBOT, world="file", house="/nonexistent/house.json", seed=0)
