@@ -16,6 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 
+# Occupancy cell codes: the uint8 wire format of the map grid (mapping writes them, the planner reads them).
+UNKNOWN, FREE, OCCUPIED = 0, 1, 2
+
+
 def wrap_angle(angle_rad: float) -> float:
     """Angle folded into [-pi, pi)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi

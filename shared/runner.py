@@ -278,6 +278,22 @@ class ServiceRunner:
             query.drop()
 
 
+def service_main(name: str, make_shell: Callable[[Any], ServiceShell], settings_type: type) -> None:
+    """`python -m services.<name>`: read and validate settings, log as JSON, run until a signal."""
+    from shared.logs import configure_logging
+
+    from pydantic import ValidationError
+
+    try:
+        bus = BusSettings()
+        configure_logging(name, bus.log_level)
+        settings = settings_type()
+        shell = make_shell(settings)
+    except (ValidationError, ValueError, OSError) as exc:
+        raise SystemExit(f"{name}: invalid configuration: {exc}") from None
+    run_service(shell, bus, settings.http_port)
+
+
 def run_service(shell: ServiceShell, settings: BusSettings, http_port: int) -> None:
     """Entry point helper for `python -m services.<name>`: run until SIGINT/SIGTERM."""
     import signal

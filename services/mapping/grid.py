@@ -37,9 +37,8 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from shared.geometry import CameraModel, GridSpec, Pose2D
+from shared.geometry import FREE, OCCUPIED, UNKNOWN, CameraModel, GridSpec, Pose2D
 
-UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 
 AGENT_RADIUS_M = 0.18  # Habitat ObjectNav agent cylinder (DESIGN section 4)
 OBSTACLE_MIN_HEIGHT_M = 0.1  # DESIGN section 5: points above the floor noise

@@ -20,9 +20,8 @@ import cv2
 import numpy as np
 from skimage.graph import MCP_Geometric
 
-from shared.geometry import GridSpec, Pose2D
+from shared.geometry import FREE, OCCUPIED, UNKNOWN, GridSpec, Pose2D
 
-UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 
 ROBOT_RADIUS_M = 0.18  # Habitat ObjectNav agent cylinder (DESIGN section 4)
 INFLATION_MARGIN_M = 0.05  # one cell of slack for map and pose error

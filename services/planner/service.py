@@ -23,7 +23,7 @@ from services.planner.pathing import DistanceField, PathingError, traversable_ma
 from services.planner.scoring import ScoringParams, choose_frontier
 from shared.actions import Action
 from shared.config import PlannerSettings
-from shared.geometry import GridSpec, Pose2D
+from shared.geometry import UNKNOWN, GridSpec, Pose2D
 from shared.keys import Stream
 from shared.messages import (ActionCommand, Clusters, EpisodeStatus, Frontiers, GoalSighting, MapGrid, Scores,
                              Subgoal, Task)
@@ -214,7 +214,7 @@ class PlannerService(ServiceShell):
         try:
             traversable = traversable_mask(window, extra, spec.cell_m, self.settings.robot_radius_m,
                                            self.settings.inflation_margin_m)
-            field_ = DistanceField(traversable, spec, pose, known=window != 0)
+            field_ = DistanceField(traversable, spec, pose, known=window != UNKNOWN)
         except PathingError as exc:
             log.warning("no distance field", extra={"detail": str(exc)})
             return Action.TURN_LEFT, {**none, "mode": "recover"}
@@ -243,7 +243,7 @@ class PlannerService(ServiceShell):
             plan.collision_cells.clear()
             self.collisions_forgotten.inc()
             field_ = DistanceField(traversable_mask(window, None, spec.cell_m, self.settings.robot_radius_m,
-                                                    self.settings.inflation_margin_m), spec, pose, known=window != 0)
+                                                    self.settings.inflation_margin_m), spec, pose, known=window != UNKNOWN)
             choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
         if choice is None and plan.scan_turns < self._full_turn_steps:
             # Nothing reachable in view (the first frame may face a wall): look all around first.

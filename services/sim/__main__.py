@@ -1,12 +1,8 @@
 """python -m services.sim"""
 
 from services.sim.service import SimService
-from shared.config import BusSettings, SimSettings
-from shared.logs import configure_logging
-from shared.runner import run_service
+from shared.config import SimSettings
+from shared.runner import service_main
 
 if __name__ == "__main__":
-    bus = BusSettings()
-    configure_logging("sim", bus.log_level)
-    settings = SimSettings()
-    run_service(SimService(settings), bus, settings.http_port)
+    service_main("sim", SimService, SimSettings)
