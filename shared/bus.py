@@ -46,7 +46,7 @@ def open_session(endpoints: list[str], timeout_s: float = 60.0, extra_file: Path
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
                 raise BusUnavailable(f"no Zenoh router at {endpoints} after {timeout_s:.0f} s: {exc}") from exc
-            if attempt == 1 or attempt % 10 == 0:
+            if attempt % 10 == 0:  # every 5 s; a router that is just starting needs a moment
                 log.warning("waiting for the Zenoh router", extra={"endpoints": endpoints, "attempt": attempt})
             time.sleep(min(0.5, max(0.0, deadline - time.monotonic())))
 
