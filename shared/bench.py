@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from shared.bus import open_session
 from shared.episode_client import run_episode
-from shared.stack import ROBOT_SERVICES, Stack, free_port
+from shared.stack import Stack
 
 
 def _state(stack: Stack, service: str) -> dict[str, Any]:
@@ -21,10 +21,8 @@ def _state(stack: Stack, service: str) -> dict[str, Any]:
 def run_bench(episodes: int = 3, seed: int = 0, frame_size: str = "160x120", max_steps: int = 500) -> dict[str, Any]:
     """Run `episodes` FBE episodes on generated houses on a fresh stack and time them."""
     width, height = frame_size.lower().split("x")
-    stack = Stack(robot_id="bench", router_endpoint=f"tcp/127.0.0.1:{free_port()}",
-                  http_ports={name: free_port() for name in ROBOT_SERVICES},
-                  env={"LFG_SIM_FRAME_WIDTH_PX": width, "LFG_SIM_FRAME_HEIGHT_PX": height,
-                       "LFG_LOG_LEVEL": "WARNING"})
+    stack = Stack.on_free_ports("bench", env={"LFG_SIM_FRAME_WIDTH_PX": width, "LFG_SIM_FRAME_HEIGHT_PX": height,
+                                             "LFG_LOG_LEVEL": "WARNING"})
     total_steps = 0
     total_s = 0.0
     per_episode = []

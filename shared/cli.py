@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from shared.config import DEFAULT_PORTS, BusSettings
+from shared.config import BusSettings
 from shared.logs import configure_logging
 
 log = logging.getLogger("lfg")
@@ -75,14 +75,20 @@ def _stack_env(args: argparse.Namespace) -> dict[str, str]:
     return env
 
 
+def _stack(bus: BusSettings, args: argparse.Namespace):
+    """The stack `lfg episode` and `lfg up` start or join, on the configured router."""
+    from shared.stack import Stack
+
+    return Stack(robot_id=bus.robot_id, router_endpoint=bus.router_endpoints[0], env=_stack_env(args),
+                 log_dir=Path(args.log_dir) if args.log_dir else None)
+
+
 def _cmd_episode(args: argparse.Namespace) -> int:
     from shared.bus import open_session
     from shared.episode_client import EpisodeRecorder, run_episode
-    from shared.stack import Stack
 
     bus = BusSettings()
-    stack = Stack(robot_id=bus.robot_id, router_endpoint=bus.router_endpoints[0], env=_stack_env(args),
-                  log_dir=Path(args.log_dir) if args.log_dir else None)
+    stack = _stack(bus, args)
     try:
         started = stack.ensure()
         if started:
@@ -91,7 +97,7 @@ def _cmd_episode(args: argparse.Namespace) -> int:
         recorder = EpisodeRecorder(session, bus.robot_id) if args.plot else None
         try:
             wall = time.monotonic()
-            begun, result, status = run_episode(session, bus.robot_id, timeout_s=args.timeout_s,
+            _, result, status = run_episode(session, bus.robot_id, timeout_s=args.timeout_s,
                                                 **_episode_request(args))
             wall_s = time.monotonic() - wall
             if recorder:
@@ -117,20 +123,19 @@ def _cmd_up(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from shared.stack import Stack
+    from shared.stack import ROBOT_SERVICES
 
     bus = BusSettings()
-    stack = Stack(robot_id=bus.robot_id, router_endpoint=bus.router_endpoints[0], env=_stack_env(args),
-                  log_dir=Path(args.log_dir) if args.log_dir else None)
+    stack = _stack(bus, args)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        started = stack.ensure()
+        stack.ensure()
         print(f"router: {bus.router_endpoints[0]}", flush=True)
-        for service, port in DEFAULT_PORTS.items():
-            if service in started or service in ("sim", "perception", "mapping", "planner"):
-                print(f"{service:<11} http://{bus.http_host}:{port}  (/healthz /state /metrics)", flush=True)
+        for service in ROBOT_SERVICES:
+            print(f"{service:<11} http://{bus.http_host}:{stack.http_ports[service]}  (/healthz /state /metrics)",
+                  flush=True)
         print("all services up; Ctrl-C stops them", flush=True)
         while not stop.is_set():
             for name, proc in list(stack.processes.items()):

@@ -76,12 +76,15 @@ class EpisodeRecorder:
         return draw_episode_map(decode(self.last_grid, MapGrid), frontiers, subgoals, self.poses, out_png, title)
 
 
-def _status_at(payload: bytes, episode_id: str, steps: int) -> bool:
-    try:
-        status = decode(payload, EpisodeStatus)
-    except DecodeError:
-        return False
-    return status.episode_id == episode_id and status.steps >= steps
+def _latest_status(statuses: list[bytes], episode_id: str) -> EpisodeStatus | None:
+    for payload in reversed(statuses):
+        try:
+            status = decode(payload, EpisodeStatus)
+        except DecodeError:
+            continue
+        if status.episode_id == episode_id:
+            return status
+    return None
 
 
 def run_episode(session: zenoh.Session, robot: str, timeout_s: float = 900.0, **request: Any
@@ -112,18 +115,11 @@ def run_episode(session: zenoh.Session, robot: str, timeout_s: float = 900.0, **
                 break
         # the planner's last status may trail the sim's verdict by a moment
         status_deadline = time.monotonic() + 1.0
-        while time.monotonic() < status_deadline and not any(_status_at(p, started.episode_id, result.steps)
-                                                             for p in statuses[-3:]):
+        status = _latest_status(statuses, started.episode_id)
+        while (status is None or status.steps < result.steps) and time.monotonic() < status_deadline:
             time.sleep(0.02)
-        last_status: dict[str, Any] = {}
-        for payload in reversed(statuses):
-            try:
-                status = decode(payload, EpisodeStatus)
-            except DecodeError:
-                continue
-            if status.episode_id == started.episode_id:
-                last_status = {"planner_outcome": status.outcome, "planner_steps": status.steps}
-                break
+            status = _latest_status(statuses, started.episode_id)
+        last_status = {"planner_outcome": status.outcome, "planner_steps": status.steps} if status else {}
         return started, result, last_status
     finally:
         result_sub.undeclare()

@@ -63,6 +63,12 @@ class Stack:
     log_dir: Path | None = None
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
 
+    @classmethod
+    def on_free_ports(cls, robot_id: str, **kwargs) -> "Stack":
+        """A stack on free loopback ports, so it cannot collide with one already running (tests, bench)."""
+        return cls(robot_id=robot_id, router_endpoint=f"tcp/127.0.0.1:{free_port()}",
+                   http_ports={name: free_port() for name in ROBOT_SERVICES}, **kwargs)
+
     def _child_env(self, service: str | None = None) -> dict[str, str]:
         env = dict(os.environ)
         env.update(self.env)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -51,7 +51,7 @@ class EpisodeMap:
     known_box: tuple[int, int, int, int]  # row0, row1, col0, col1 (exclusive ends) that may hold known cells
     goal: str | None = None
     steps: int = 0
-    trajectory: list[tuple[float, float]] = field(default_factory=list)
+    last_frame_id: int = -1
 
 
 class MappingService(ServiceShell):
@@ -111,6 +111,9 @@ class MappingService(ServiceShell):
         if self.map is None or detections.episode_id != self.map.episode_id:
             self.stale.inc()
             return
+        if detections.frame_id <= self.map.last_frame_id:
+            self.stale.inc()  # its frame was already mapped (it waited too long): nothing to join it with
+            return
         self.detections[detections.frame_id] = detections
         self._process_ready()
 
@@ -123,9 +126,6 @@ class MappingService(ServiceShell):
     def _process_ready(self) -> None:
         for frame_id in sorted(set(self.frames) & set(self.detections)):
             self._process(self.frames.pop(frame_id).frame, self.detections.pop(frame_id))
-        # detections whose frame never came (or came for an older episode) must not pile up
-        for frame_id in [f for f in self.detections if f < min(self.frames, default=f + 1) - 50]:
-            self.detections.pop(frame_id)
 
     # ------------------------------------------------------------------ core
 
@@ -143,7 +143,7 @@ class MappingService(ServiceShell):
             m.instances.update([(d.label, d.x_m, d.y_m, d.confidence) for d in detections.detections],
                                step=frame.frame_id)
         m.steps += 1
-        m.trajectory.append((pose.x_m, pose.y_m))
+        m.last_frame_id = max(m.last_frame_id, frame.frame_id)
         t_integrated = time.perf_counter()
         frontiers = extract_frontiers(m.grid.cells, m.grid.spec, min_size_cells=self.settings.min_frontier_cells)
         t_frontiers = time.perf_counter()
@@ -194,7 +194,7 @@ class MappingService(ServiceShell):
                                         centroid_y_m=float(f.centroid_xy[1]), size_cells=int(f.size_cells),
                                         cells=np.ascontiguousarray(f.cells, dtype=np.int32))
                            for f in frontiers], **common)
-        if m.steps % self.settings.snapshot_every_steps == 1 or self.settings.snapshot_every_steps == 1:
+        if (m.steps - 1) % self.settings.snapshot_every_steps == 0:
             self._publish_snapshot(frame.frame_id, instances)
 
     def _publish_snapshot(self, frame_id: int, instances: list) -> None:

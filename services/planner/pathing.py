@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from skimage.graph import MCP_Geometric
 
-from shared.geometry import FREE, OCCUPIED, UNKNOWN, GridSpec, Pose2D
+from shared.geometry import OCCUPIED, GridSpec, Pose2D
 
 
 ROBOT_RADIUS_M = 0.18  # Habitat ObjectNav agent cylinder (DESIGN section 4)

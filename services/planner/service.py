@@ -207,16 +207,11 @@ class PlannerService(ServiceShell):
         r0, c0 = grid.window_row, grid.window_col
         spec = GridSpec(full_spec.origin_x_m + c0 * full_spec.cell_m, full_spec.origin_y_m + r0 * full_spec.cell_m,
                         full_spec.cell_m, window.shape[0], window.shape[1])
-        extra = np.array([(r - r0, c - c0) for r, c in plan.collision_cells], dtype=np.int64).reshape(-1, 2)
         frontier_count = len(slot.frontiers.frontiers)
         none = {"mode": "done", "target_x_m": None, "target_y_m": None, "frontier_id": None, "h": None,
                 "frontier_count": frontier_count}
-        try:
-            traversable = traversable_mask(window, extra, spec.cell_m, self.settings.robot_radius_m,
-                                           self.settings.inflation_margin_m)
-            field_ = DistanceField(traversable, spec, pose, known=window != UNKNOWN)
-        except PathingError as exc:
-            log.warning("no distance field", extra={"detail": str(exc)})
+        field_ = self._distance_field(window, spec, pose, (r0, c0))
+        if field_ is None:
             return Action.TURN_LEFT, {**none, "mode": "recover"}
 
         if self.collisions.stuck_steps >= ESCAPE_AFTER_STUCK_STEPS:
@@ -242,9 +237,9 @@ class PlannerService(ServiceShell):
             # Collision patches can wall the robot into a pocket; forget them before giving up.
             plan.collision_cells.clear()
             self.collisions_forgotten.inc()
-            field_ = DistanceField(traversable_mask(window, None, spec.cell_m, self.settings.robot_radius_m,
-                                                    self.settings.inflation_margin_m), spec, pose, known=window != UNKNOWN)
-            choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
+            field_ = self._distance_field(window, spec, pose, (r0, c0))
+            if field_ is not None:
+                choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
         if choice is None and plan.scan_turns < self._full_turn_steps:
             # Nothing reachable in view (the first frame may face a wall): look all around first.
             plan.scan_turns += 1
@@ -258,6 +253,19 @@ class PlannerService(ServiceShell):
         return self._follow(field_, spec, pose, choice.target_cell), {
             **none, "mode": "explore", "frontier_id": frontier.id, "h": float(choice.h[choice.index]),
             **self._target_xy(spec, choice.target_cell)}
+
+    def _distance_field(self, window: np.ndarray, spec: GridSpec, pose: Pose2D,
+                        window_origin: tuple[int, int]) -> DistanceField | None:
+        """Geodesic distances from the robot over the inflated window, collision patches included."""
+        r0, c0 = window_origin
+        extra = np.array([(r - r0, c - c0) for r, c in self.plan.collision_cells], dtype=np.int64).reshape(-1, 2)
+        try:
+            traversable = traversable_mask(window, extra, spec.cell_m, self.settings.robot_radius_m,
+                                           self.settings.inflation_margin_m)
+            return DistanceField(traversable, spec, pose, known=window != UNKNOWN)
+        except PathingError as exc:
+            log.warning("no distance field", extra={"detail": str(exc)})
+            return None
 
     def _note_reached_target(self, pose: Pose2D) -> None:
         """A frontier target the robot stands at but which is still a frontier cannot be cleared by
@@ -281,8 +289,10 @@ class PlannerService(ServiceShell):
         keep = gap2.min(axis=1) > self.settings.target_reached_m ** 2
         return cells[keep].astype(np.int64)
 
-    def _cluster_scores(self, clusters: Clusters) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _cluster_scores(self, clusters: Clusters | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cluster centres with their (pos, neg); NaN marks a cluster no scorer has answered for yet."""
+        if clusters is None:  # a step decided on timeout without its clusters
+            return np.empty((0, 2)), np.empty(0), np.empty(0)
         n = len(clusters.clusters)
         centers = np.array([(c.center_x_m, c.center_y_m) for c in clusters.clusters], dtype=np.float64).reshape(n, 2)
         pos = np.full(n, np.nan)

@@ -8,15 +8,14 @@ import pytest
 
 from shared.bus import open_session
 from shared.episode_client import run_episode
-from shared.stack import ROBOT_SERVICES, Stack, free_port
+from shared.stack import ROBOT_SERVICES, Stack
 
 pytestmark = pytest.mark.integration
 
 
 def test_services_started_before_the_router_join_it_and_run_a_realtime_episode(tmp_path):
-    stack = Stack(robot_id="rt1", router_endpoint=f"tcp/127.0.0.1:{free_port()}",
-                  http_ports={name: free_port() for name in ROBOT_SERVICES},
-                  env={"LFG_SIM_MODE": "realtime", "LFG_SIM_REALTIME_RATE_HZ": "20"}, log_dir=tmp_path)
+    stack = Stack.on_free_ports("rt1", env={"LFG_SIM_MODE": "realtime", "LFG_SIM_REALTIME_RATE_HZ": "20"},
+                                log_dir=tmp_path)
     with stack:
         for service in ROBOT_SERVICES:
             stack.start_service(service)

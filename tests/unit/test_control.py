@@ -13,7 +13,8 @@ from services.planner.control import (
     GoalApproach,
     next_action,
 )
-from services.planner.pathing import FREE, OCCUPIED, DistanceField, traversable_mask
+from services.planner.pathing import DistanceField, traversable_mask
+from shared.geometry import FREE, OCCUPIED
 from shared.actions import Action
 from shared.geometry import GridSpec, Pose2D, wrap_angle
 

@@ -7,10 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from shared.geometry import FREE, OCCUPIED, UNKNOWN
 from services.planner.pathing import (
-    FREE,
-    OCCUPIED,
-    UNKNOWN,
     AgentOutsideGridError,
     DistanceField,
     NoTraversableStartError,

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from services.planner.pathing import FREE, OCCUPIED, DistanceField, traversable_mask
+from services.planner.pathing import DistanceField, traversable_mask
+from shared.geometry import FREE, OCCUPIED
 from services.planner.scoring import (
     ScoringInputError,
     ScoringParams,
