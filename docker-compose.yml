@@ -1,7 +1,9 @@
 # LFG-Nav services. Profiles:
 #   sim    - everything on one machine with the simulated robot (router, sim, perception, mapping, planner)
 #   robot  - the robot: router (TLS link for the laptop, ACL), perception, mapping, planner, sim as robot stand-in
-#   laptop - the laptop: its own router linked to the robot's, and the LLM service (a later issue)
+#   laptop - the laptop: its own router linked to the robot's, and the LLM service
+# The LLM service also runs in the sim profile. LFG_LLM_BACKEND=openai with LFG_LLM_BASE_URL,
+# LFG_LLM_MODEL and LFG_LLM_API_KEY (from your shell or an .env file, never committed) uses a remote model.
 x-service: &service
   build: { context: ., dockerfile: deploy/Dockerfile }
   image: lfg-nav:latest
@@ -72,5 +74,24 @@ services:
     environment:
       <<: *env
       LFG_PLANNER_HTTP_PORT: "8105"
-      LFG_PLANNER_METHOD: ${LFG_PLANNER_METHOD:-fbe}
+      LFG_PLANNER_POLICY: ${LFG_PLANNER_POLICY:-lfg}
     ports: ["8105:8105"]
+
+  llm:
+    <<: *service
+    profiles: ["sim", "laptop"]
+    command: ["python", "-m", "services.llm"]
+    environment:
+      <<: *env
+      LFG_LLM_HTTP_PORT: "8104"
+      LFG_LLM_VARIANT: ${LFG_LLM_VARIANT:-lfg}
+      LFG_LLM_BACKEND: ${LFG_LLM_BACKEND:-embedded}
+      LFG_LLM_BASE_URL: ${LFG_LLM_BASE_URL:-}
+      LFG_LLM_MODEL: ${LFG_LLM_MODEL:-}
+      LFG_LLM_API_KEY: ${LFG_LLM_API_KEY:-}
+      LFG_LLM_CACHE_PATH: /cache/llm-cache.sqlite
+    volumes: ["llm-cache:/cache"]
+    ports: ["8104:8104"]
+
+volumes:
+  llm-cache: {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from typing import Any
@@ -11,7 +12,7 @@ from tqdm import tqdm
 
 from shared.bus import open_session
 from shared.episode_client import run_episode
-from shared.stack import Stack
+from shared.stack import ALL_SERVICES, Stack
 
 
 def _state(stack: Stack, service: str) -> dict[str, Any]:
@@ -54,3 +55,118 @@ def run_bench(episodes: int = 3, seed: int = 0, frame_size: str = "160x120", max
     return {"bench": "lockstep_processes", "frame_size": frame_size, "episodes": episodes, "steps": total_steps,
             "wall_s": round(total_s, 3), "steps_per_s": round(steps_per_s, 2), "stage_ms": stages,
             "per_episode": per_episode}
+
+
+# ---------------------------------------------------------------------------------------------- LLM
+
+
+def _numbered_reply(messages: list[dict[str, str]]) -> str:
+    """A scripted model that always names cluster 1: enough to put scores on the bus."""
+    return "Reasoning: scripted benchmark reply.\nAnswer: 1"
+
+
+def run_llm_latency_bench(delays_s: tuple[float, ...] = (0.0, 3.0), episodes: int = 3, seed: int = 0,
+                          max_steps: int = 300) -> dict[str, Any]:
+    """Planner decision latency in realtime mode with an LLM answering at once versus slowly.
+
+    The LLM is the scripted OpenAI-compatible server of `shared.scripted_llm` (a real HTTP server)
+    delaying each request by `delay_s`; the planner must not notice, since it never waits for scores
+    in realtime mode.
+    """
+    from shared.scripted_llm import Script, ScriptedLLMServer
+
+    report: dict[str, Any] = {"bench": "llm_latency_realtime", "episodes": episodes, "runs": []}
+    for delay_s in delays_s:
+        with ScriptedLLMServer(Script(delay_s=delay_s, reply=_numbered_reply)) as server:
+            stack = Stack.on_free_ports("benchllm", env={
+                "LFG_SIM_MODE": "realtime", "LFG_PLANNER_POLICY": "lfg", "LFG_LLM_VARIANT": "lfg",
+                "LFG_LLM_BACKEND": "openai", "LFG_LLM_BASE_URL": server.base_url, "LFG_LLM_MODEL": "scripted",
+                "LFG_LLM_CACHE_PATH": "", "LFG_LLM_TIMEOUT_S": str(delay_s + 10), "LFG_LOG_LEVEL": "WARNING"})
+            with stack:
+                stack.ensure(ALL_SERVICES)
+                session = open_session([stack.router_endpoint], timeout_s=30)
+                steps = 0
+                try:
+                    for i in tqdm(range(episodes), desc=f"llm delay {delay_s:g} s", file=sys.stderr):
+                        _, result, _ = run_episode(session, stack.robot_id, world="procedural", seed=seed + i,
+                                                   max_steps=max_steps)
+                        steps += result.steps
+                    planner, llm = _state(stack, "planner"), _state(stack, "llm")
+                finally:
+                    session.close()
+        report["runs"].append({"llm_delay_s": delay_s, "steps": steps,
+                               "decision_ms_p50": planner["decision_ms"]["p50"],
+                               "decision_ms_p99": planner["decision_ms"]["p99"],
+                               "decisions": planner["decision_ms"]["count"],
+                               "llm_requests": server.request_count,
+                               "score_sets_published": llm["totals"].get("published", 0)})
+    return report
+
+
+def _house_cluster_sets(houses: int, seed: int, threshold_m: float) -> list[tuple[str, list]]:
+    """Cluster sets a robot could see: each generated house's objects, clustered, per goal category."""
+    from services.mapping.clusters import cluster_instances
+    from services.mapping.instances import ObjectInstance
+    from services.sim.episodes import GOAL_CATEGORIES
+    from services.sim.generator import generate_house
+    from shared.messages import ClusterInfo
+
+    sets = []
+    for h in range(houses):
+        house = generate_house(seed + h)
+        present = sorted(house.categories & set(GOAL_CATEGORIES))
+        goal = present[h % len(present)] if present else GOAL_CATEGORIES[0]
+        instances = [ObjectInstance(id=i, label=o.category, x_m=o.center[0], y_m=o.center[1], sightings=1,
+                                   last_seen_step=0)
+                     for i, o in enumerate(house.objects) if o.category != goal]
+        clusters = cluster_instances(instances, threshold_m)
+        infos = [ClusterInfo(id=c.id, key=c.key, labels=list(c.labels), center_x_m=c.center_xy[0],
+                             center_y_m=c.center_xy[1], instance_count=len(c.instance_ids)) for c in clusters]
+        sets.append((goal, infos))
+    return sets
+
+
+def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, n_samples: int = 10,
+                       threshold_m: float = 6.0) -> dict[str, Any]:
+    """Requests, tokens and seconds per cluster set for each scoring variant, with the embedded model."""
+    import asyncio
+
+    from services.llm.backends import OpenAIChatClient
+    from services.llm.embedded import EmbeddedLlamaServer
+    from services.llm.prompts import describe_clusters
+    from services.llm.scorer import ClusterScorer, SamplingSettings
+
+    cluster_sets = [(goal, describe_clusters(infos)) for goal, infos in _house_cluster_sets(sets, seed, threshold_m)]
+    rows = []
+    with EmbeddedLlamaServer() as server:
+        for variant in variants:
+            async def one_variant() -> list[dict[str, Any]]:
+                client = OpenAIChatClient(server.base_url, server.model_name, timeout_s=120, concurrency=4)
+                replies: dict[str, int] = {}
+                scorer = ClusterScorer(variant, client, server.model_name, SamplingSettings(n_samples=n_samples),
+                                       count_reply=lambda st: replies.__setitem__(st, replies.get(st, 0) + 1))
+                out = []
+                try:
+                    for goal, clusters in cluster_sets:
+                        result = await scorer.compute(goal, clusters)
+                        out.append({"clusters": len(clusters), "requests": result.requests, "tokens": result.tokens,
+                                    "seconds": result.latency_s, "scored": len(result.scored())})
+                finally:
+                    await client.aclose()
+                out.append({"replies": replies})
+                return out
+
+            per_set = asyncio.run(one_variant())
+            replies = per_set.pop()["replies"]
+            n = len(per_set)
+            rows.append({"variant": variant, "sets": n,
+                         "clusters_per_set": round(sum(r["clusters"] for r in per_set) / n, 2),
+                         "requests_per_set": round(sum(r["requests"] for r in per_set) / n, 2),
+                         "tokens_per_set": round(sum(r["tokens"] for r in per_set) / n, 1),
+                         "seconds_per_set": round(sum(r["seconds"] for r in per_set) / n, 3),
+                         "scored_fraction": round(sum(r["scored"] for r in per_set)
+                                                  / max(1, sum(r["clusters"] for r in per_set)), 3),
+                         "reply_status": replies})
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return {"bench": "llm_cost_embedded", "model": "SmolLM2-135M-Instruct Q4_1", "n_samples": n_samples,
+            "threshold_m": threshold_m, "variants": rows}

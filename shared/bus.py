@@ -67,7 +67,7 @@ def is_connected(session: zenoh.Session) -> bool:
 class Envelope:
     """What a Zenoh callback hands to the service loop: raw bytes, decoded later on the loop's thread."""
 
-    kind: str  # "sample" or "query"
+    kind: str  # "sample", "query" or "call" (work handed back from a service's own worker thread)
     key: str
     payload: bytes
     query: Any = None
@@ -92,6 +92,10 @@ class Inbox:
         except queue.Full:
             if self._on_drop:
                 self._on_drop(envelope)
+
+    def put_blocking(self, envelope: Envelope) -> None:
+        """For a service's own threads, whose hand-offs must not be lost (they may wait; Zenoh's may not)."""
+        self._queue.put(envelope)
 
     def get(self, timeout_s: float) -> Envelope | None:
         try:

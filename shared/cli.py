@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from shared.config import BusSettings
+from shared.config import METHODS, BusSettings, method
 from shared.logs import configure_logging
 
 log = logging.getLogger("lfg")
@@ -68,7 +68,12 @@ def _episode_request(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _stack_env(args: argparse.Namespace) -> dict[str, str]:
-    env = {"LFG_PLANNER_METHOD": args.method, "LFG_LOG_LEVEL": os.environ.get("LFG_LOG_LEVEL", "INFO")}
+    chosen = method(args.method)
+    env = {"LFG_PLANNER_POLICY": chosen.policy, "LFG_LOG_LEVEL": os.environ.get("LFG_LOG_LEVEL", "INFO")}
+    if chosen.variant:
+        env["LFG_LLM_VARIANT"] = chosen.variant
+    if getattr(args, "scores_wait_s", None) is not None:
+        env["LFG_PLANNER_SCORES_WAIT_S"] = str(args.scores_wait_s)
     if getattr(args, "frame_size", None):
         width, height = args.frame_size.lower().split("x")
         env["LFG_SIM_FRAME_WIDTH_PX"], env["LFG_SIM_FRAME_HEIGHT_PX"] = width, height
@@ -86,11 +91,12 @@ def _stack(bus: BusSettings, args: argparse.Namespace):
 def _cmd_episode(args: argparse.Namespace) -> int:
     from shared.bus import open_session
     from shared.episode_client import EpisodeRecorder, run_episode
+    from shared.stack import services_for
 
     bus = BusSettings()
     stack = _stack(bus, args)
     try:
-        started = stack.ensure()
+        started = stack.ensure(services_for(args.method))
         if started:
             log.info("started", extra={"processes": started})
         session = open_session(bus.router_endpoints, timeout_s=30)
@@ -114,7 +120,7 @@ def _cmd_episode(args: argparse.Namespace) -> int:
             "soft_spl": round(result.soft_spl, 4), "dtg_m": round(result.dtg_m, 3), "steps": result.steps,
             "path_length_m": round(result.path_length_m, 3),
             "geodesic_start_m": round(result.geodesic_start_m, 3), "end_reason": result.end_reason,
-            "seed": args.seed, "wall_s": round(wall_s, 2), **status}
+            "seed": args.seed, "wall_s": round(wall_s, 2), "llm_requests": 0, "llm_tokens": 0, **status}
     print(json.dumps(line), flush=True)
     return 0
 
@@ -123,17 +129,18 @@ def _cmd_up(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from shared.stack import ROBOT_SERVICES
+    from shared.stack import services_for
 
     bus = BusSettings()
     stack = _stack(bus, args)
+    services = services_for(args.method)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        stack.ensure()
+        stack.ensure(services)
         print(f"router: {bus.router_endpoints[0]}", flush=True)
-        for service in ROBOT_SERVICES:
+        for service in services:
             print(f"{service:<11} http://{bus.http_host}:{stack.http_ports[service]}  (/healthz /state /metrics)",
                   flush=True)
         print("all services up; Ctrl-C stops them", flush=True)
@@ -152,6 +159,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from shared.bench import run_bench
 
     print(json.dumps(run_bench(episodes=args.episodes, seed=args.seed, frame_size=args.frame_size)), flush=True)
+    return 0
+
+
+def _cmd_bench_llm(args: argparse.Namespace) -> int:
+    from shared.bench import run_llm_cost_bench, run_llm_latency_bench
+
+    if args.what == "latency":
+        delays = tuple(float(d) for d in args.delays_s.split(","))
+        report = run_llm_latency_bench(delays, episodes=args.episodes, seed=args.seed)
+    else:
+        variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
+        report = run_llm_cost_bench(variants, sets=args.sets, seed=args.seed, n_samples=args.n_samples)
+    print(json.dumps(report), flush=True)
     return 0
 
 
@@ -177,7 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(fn=_cmd_house_show)
 
     def episode_args(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--method", default="fbe")
+        p.add_argument("--method", default="fbe", choices=list(METHODS),
+                       help="fbe; lfg and its ablations start the LLM service too (LFG_LLM_* settings)")
+        p.add_argument("--scores-wait-s", type=float, default=None,
+                       help="lockstep: how long a step may wait for the scores of new clusters (default 0)")
         p.add_argument("--world", choices=["procedural", "gibson", "file"], default="procedural")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--house", default=None, help="Gibson scene name or house file path")
@@ -201,6 +224,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frame-size", default="160x120")
     p.set_defaults(fn=_cmd_bench)
+
+    p = sub.add_parser("bench-llm", help="LLM benchmarks: planner latency vs LLM delay; cost per variant")
+    p.add_argument("what", choices=["latency", "cost"])
+    p.add_argument("--episodes", type=int, default=3, help="latency: episodes per delay")
+    p.add_argument("--delays-s", default="0,3", help="latency: LLM delays per request to compare")
+    p.add_argument("--variants", default="lfg,only-positive,no-cot,ask,greedy,logprobs,random")
+    p.add_argument("--sets", type=int, default=4, help="cost: cluster sets (one generated house each)")
+    p.add_argument("--n-samples", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(fn=_cmd_bench_llm)
     return parser
 
 

@@ -119,7 +119,8 @@ def run_episode(session: zenoh.Session, robot: str, timeout_s: float = 900.0, **
         while (status is None or status.steps < result.steps) and time.monotonic() < status_deadline:
             time.sleep(0.02)
             status = _latest_status(statuses, started.episode_id)
-        last_status = {"planner_outcome": status.outcome, "planner_steps": status.steps} if status else {}
+        last_status = {"planner_outcome": status.outcome, "planner_steps": status.steps,
+                       "llm_requests": status.llm_requests, "llm_tokens": status.llm_tokens} if status else {}
         return started, result, last_status
     finally:
         result_sub.undeclare()

@@ -8,6 +8,7 @@ raises anything but :class:`DecodeError`, whose ``reason`` is a short label used
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 from dataclasses import dataclass
@@ -347,6 +348,15 @@ class Clusters(Message):
     threshold_m: Annotated[float, Field(gt=0.0)]
     clusters: Annotated[list[ClusterInfo], Field(max_length=256)]
 
+    def set_key(self) -> str:
+        """Identity of this cluster set by content (goal and label sets), as the scorer echoes it back.
+
+        The planner waits for scores by it, and the LLM service polls each distinct set once: two frames
+        with the same clusters share it, whatever the clusters' ids, order or centres.
+        """
+        text = "\n".join([self.goal_category or ""] + sorted(c.key for c in self.clusters))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
 
 class GoalSighting(Message):
     kind: ClassVar[str] = "goal_sighting"
@@ -365,7 +375,14 @@ class Scores(Message):
     frame_id: NonNegInt
     goal_category: Label
     variant: Annotated[str, Field(min_length=1, max_length=64)]
+    set_key: Annotated[str, Field(min_length=1, max_length=64)]  # Clusters.set_key() of the set answered
     scores: Annotated[list[ClusterScore], Field(max_length=256)]
+    unscored: Annotated[list[Annotated[str, Field(max_length=2048)]], Field(max_length=256)] = []
+    reasonings: Annotated[list[Annotated[str, Field(max_length=1000)]], Field(max_length=8)] = []
+    llm_requests: NonNegInt = 0  # requests this answer cost (0 when it came from the cache)
+    llm_tokens: NonNegInt = 0
+    cached: bool = False
+    latency_s: Annotated[float, Field(ge=0.0)] = 0.0
 
 
 class ActionCommand(Message):
@@ -404,6 +421,8 @@ class EpisodeStatus(Message):
     steps: NonNegInt
     path_length_m: Annotated[float, Field(ge=0.0)]
     outcome: Literal["running", "stopped_at_goal", "stopped_nothing_left", "stopped_unreachable"]
+    llm_requests: NonNegInt = 0  # what the scores this planner used in this episode cost
+    llm_tokens: NonNegInt = 0
 
 
 class EpisodeResult(Message):

@@ -115,6 +115,10 @@ class ServiceContext:
         self.metrics.published.labels(stream.path).inc()
         return message
 
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run `fn` on the service's loop thread: how a worker thread hands results back (thread-safe)."""
+        self._inbox.put_blocking(Envelope("call", "", b"", route=_Route(None, fn), received_s=time.monotonic()))
+
     def add_routes(self, router: APIRouter) -> None:
         self.routers.append(router)
 
@@ -124,6 +128,10 @@ class ServiceContext:
                 entity.undeclare()
             except zenoh.ZError:
                 pass
+
+
+class ServiceStartError(RuntimeError):
+    """A service cannot start (a model file missing, a backend unreachable): it exits with this message."""
 
 
 class ServiceShell(ABC):
@@ -141,6 +149,9 @@ class ServiceShell(ABC):
 
     def tick(self, now_s: float) -> None:
         """Periodic work on the loop thread (timeouts, realtime stepping)."""
+
+    def close(self) -> None:
+        """Release what `setup` acquired (worker threads, servers, files); called once at the end."""
 
 
 class ServiceRunner:
@@ -206,6 +217,10 @@ class ServiceRunner:
         finally:
             if self._http:
                 self._http.should_exit = True
+            try:
+                self.shell.close()
+            except Exception:
+                log.exception("shell close failed")
             ctx.close()
             token.undeclare()
             self._session.close()
@@ -242,6 +257,9 @@ class ServiceRunner:
 
     def _dispatch(self, envelope: Envelope) -> None:
         route: _Route = envelope.route
+        if envelope.kind == "call":
+            self._guarded("call", route.handler)
+            return
         if envelope.kind == "query":
             self._answer(envelope)
             return
@@ -301,7 +319,10 @@ def run_service(shell: ServiceShell, settings: BusSettings, http_port: int) -> N
     runner = ServiceRunner(shell, settings, http_port)
     signal.signal(signal.SIGTERM, lambda *_: runner.stop())
     signal.signal(signal.SIGINT, lambda *_: runner.stop())
-    runner.run()
+    try:
+        runner.run()
+    except ServiceStartError as exc:
+        raise SystemExit(f"{shell.name}: cannot start: {exc}") from None
 
 
-__all__ = ["ServiceShell", "ServiceContext", "ServiceRunner", "run_service", "ANY_ROBOT"]
+__all__ = ["ServiceShell", "ServiceContext", "ServiceRunner", "ServiceStartError", "run_service", "ANY_ROBOT"]

@@ -21,6 +21,8 @@ from shared.keys import liveliness_pattern
 log = logging.getLogger(__name__)
 
 ROBOT_SERVICES = ("sim", "perception", "mapping", "planner")
+LAPTOP_SERVICES = ("llm",)
+ALL_SERVICES = ROBOT_SERVICES + LAPTOP_SERVICES
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -67,7 +69,7 @@ class Stack:
     def on_free_ports(cls, robot_id: str, **kwargs) -> "Stack":
         """A stack on free loopback ports, so it cannot collide with one already running (tests, bench)."""
         return cls(robot_id=robot_id, router_endpoint=f"tcp/127.0.0.1:{free_port()}",
-                   http_ports={name: free_port() for name in ROBOT_SERVICES}, **kwargs)
+                   http_ports={name: free_port() for name in ALL_SERVICES}, **kwargs)
 
     def _child_env(self, service: str | None = None) -> dict[str, str]:
         env = dict(os.environ)
@@ -150,4 +152,12 @@ class Stack:
         self.stop()
 
 
-__all__ = ["Stack", "StackError", "BusUnavailable", "free_port", "alive_services", "ROBOT_SERVICES"]
+def services_for(method_name: str) -> tuple[str, ...]:
+    """The services a method needs: every robot service, plus the LLM service when it scores clusters."""
+    from shared.config import method
+
+    return ROBOT_SERVICES + (LAPTOP_SERVICES if method(method_name).variant else ())
+
+
+__all__ = ["Stack", "StackError", "BusUnavailable", "free_port", "alive_services", "services_for",
+           "ROBOT_SERVICES", "LAPTOP_SERVICES", "ALL_SERVICES"]

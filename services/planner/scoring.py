@@ -91,22 +91,10 @@ def choose_frontier(
     n_frontiers = len(frontier_cells)
     if n_frontiers == 0:
         return None
-    cells, owner = _stack_frontiers(frontier_cells)
-    cell_dist = field.distance_at(cells[:, 0], cells[:, 1])
-
-    # Per frontier, its cell nearest the agent: sort by (frontier, distance), stable on cell order.
-    order = np.lexsort((cell_dist, owner))
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = owner[order][1:] != owner[order][:-1]
-    best_cell = order[first]
-    frontier_dist = np.full(n_frontiers, np.inf)
-    frontier_dist[owner[best_cell]] = cell_dist[best_cell]
+    frontier_dist, target_cells = _frontier_targets(frontier_cells, field)
     reachable = np.isfinite(frontier_dist)
     if not reachable.any():
         return None
-    target_cells = np.full((n_frontiers, 2), -1, dtype=np.int64)
-    target_cells[owner[best_cell]] = cells[best_cell]
-    target_cells[~reachable] = -1
 
     # getClosestCluster: straight-line from each frontier's target cell to the cluster centres.
     nearest = np.full(n_frontiers, -1, dtype=np.int64)
@@ -132,6 +120,57 @@ def choose_frontier(
         frontier_dist_m=frontier_dist,
         target_cells=target_cells,
     )
+
+
+def choose_frontier_toward_cluster(
+    frontier_cells: list[np.ndarray],
+    field: DistanceField,
+    spec: GridSpec,
+    cluster_centers_xy: np.ndarray,
+    cluster_pos: np.ndarray,
+) -> FrontierChoice | None:
+    """The Greedy LLM baseline (LGX-style, paper table 1): head for the cluster the model named most
+    often, through the reachable frontier nearest to it; plain FBE when no cluster was named.
+
+    h is minus the straight-line distance from each frontier's target cell to that cluster.
+    """
+    pos = np.nan_to_num(np.asarray(cluster_pos, dtype=np.float64).reshape(-1), nan=0.0)
+    centers, _, _ = _check_clusters(cluster_centers_xy, pos, pos)
+    if not len(pos) or pos.max() <= 0.0:
+        return choose_frontier(frontier_cells, field, spec, np.empty((0, 2)), np.empty(0), np.empty(0))
+    named = int(np.argmax(pos))
+    if not frontier_cells:
+        return None
+    frontier_dist, target_cells = _frontier_targets(frontier_cells, field)
+    reachable = np.isfinite(frontier_dist)
+    if not reachable.any():
+        return None
+    target_x, target_y = spec.cell_to_world(target_cells[:, 0], target_cells[:, 1])
+    gap = np.hypot(target_x - centers[named, 0], target_y - centers[named, 1])
+    h = np.where(reachable, -gap, -np.inf)
+    index = int(np.argmax(h))
+    return FrontierChoice(index=index, target_cell=(int(target_cells[index, 0]), int(target_cells[index, 1])),
+                          dist_m=float(frontier_dist[index]), cluster_index=named, h=h,
+                          frontier_dist_m=frontier_dist, target_cells=target_cells)
+
+
+def _frontier_targets(frontier_cells: list[np.ndarray], field: DistanceField) -> tuple[np.ndarray, np.ndarray]:
+    """Per frontier: geodesic distance to its cell nearest the agent (inf if none is reachable), and that
+    cell [F, 2] ((-1, -1) where unreachable). Ties go to the frontier's first cell."""
+    n_frontiers = len(frontier_cells)
+    cells, owner = _stack_frontiers(frontier_cells)
+    cell_dist = field.distance_at(cells[:, 0], cells[:, 1])
+    # sort by (frontier, distance), stable on cell order
+    order = np.lexsort((cell_dist, owner))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = owner[order][1:] != owner[order][:-1]
+    best_cell = order[first]
+    frontier_dist = np.full(n_frontiers, np.inf)
+    frontier_dist[owner[best_cell]] = cell_dist[best_cell]
+    target_cells = np.full((n_frontiers, 2), -1, dtype=np.int64)
+    target_cells[owner[best_cell]] = cells[best_cell]
+    target_cells[~np.isfinite(frontier_dist)] = -1
+    return frontier_dist, target_cells
 
 
 def _check_clusters(centers_xy: np.ndarray, pos: np.ndarray, neg: np.ndarray

@@ -20,7 +20,7 @@ from prometheus_client import Counter, Histogram
 
 from services.planner.control import CollisionMonitor, GoalApproach, next_action
 from services.planner.pathing import DistanceField, PathingError, traversable_mask
-from services.planner.scoring import ScoringParams, choose_frontier
+from services.planner.scoring import ScoringParams, choose_frontier, choose_frontier_toward_cluster
 from shared.actions import Action
 from shared.config import PlannerSettings
 from shared.geometry import UNKNOWN, GridSpec, Pose2D
@@ -42,8 +42,9 @@ class _StepInputs:
     frontiers: Frontiers | None = None
     goal: GoalSighting | None = None
     first_arrival_s: float = field(default_factory=time.monotonic)
+    map_complete_s: float | None = None  # when the last map message came; the scores wait starts here
 
-    def complete(self) -> bool:
+    def map_complete(self) -> bool:
         if self.grid is None or self.clusters is None or self.frontiers is None:
             return False
         return self.goal is not None or not self.frontiers.goal_sighted
@@ -66,6 +67,10 @@ class EpisodePlan:
     near_target_steps: int = 0
     scan_turns: int = 0
     last_subgoal: dict[str, Any] = field(default_factory=dict)
+    scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> newest (pos, neg)
+    answered_sets: set[str] = field(default_factory=set)  # Clusters.set_key() values the scorer answered
+    llm_requests: int = 0
+    llm_tokens: int = 0
 
 
 class PlannerService(ServiceShell):
@@ -81,7 +86,8 @@ class PlannerService(ServiceShell):
         self.goals: dict[str, str] = {}
         self.finished: set[str] = set()
         self.inputs: dict[int, _StepInputs] = {}
-        self.scores: dict[str, tuple[float, float]] = {}  # cluster key -> (pos, neg) for the current goal
+        self.uses_scores = settings.policy != "fbe"
+        self.waits_for_scores = self.uses_scores and settings.scores_wait_s > 0
         self._full_turn_steps = int(np.ceil(360.0 / settings.turn_deg))
         self.decision_s: deque[float] = deque(maxlen=10_000)
 
@@ -98,6 +104,11 @@ class PlannerService(ServiceShell):
                                             registry=ctx.registry)
         self.stale = Counter("lfg_planner_stale_inputs_total", "Inputs of other episodes or decided frames",
                              registry=ctx.registry)
+        self.scores_received = Counter("lfg_planner_scores_received_total", "Score messages by use",
+                                       ["outcome"], registry=ctx.registry)
+        self.scores_wait_timeouts = Counter("lfg_planner_scores_wait_timeouts_total",
+                                            "Steps decided without the scores they waited for",
+                                            registry=ctx.registry)
         for stream, handler in ((Stream.TASK, self.on_task), (Stream.MAP_GRID, self.on_grid),
                                 (Stream.CLUSTERS, self.on_clusters), (Stream.FRONTIERS, self.on_frontiers),
                                 (Stream.GOAL_SIGHTING, self.on_goal), (Stream.SCORES, self.on_scores)):
@@ -119,7 +130,6 @@ class PlannerService(ServiceShell):
                 self.finished.add(self.plan.episode_id)
             self.plan = EpisodePlan(episode_id, goal=self.goals.get(episode_id))
             self.inputs.clear()
-            self.scores.clear()
             self.collisions.reset()
         if frame_id in self.plan.decided or self.plan.outcome != "running":
             self.stale.inc()
@@ -131,8 +141,17 @@ class PlannerService(ServiceShell):
         if slot is None:
             return
         setattr(slot, attribute, message)
-        if slot.complete():
+        if slot.map_complete_s is None and slot.map_complete():
+            slot.map_complete_s = time.monotonic()
+        if slot.map_complete_s is not None and self._scores_ready(slot):
             self._decide(message.frame_id)
+
+    def _scores_ready(self, slot: _StepInputs) -> bool:
+        """Lockstep with a scores wait (paper's synchronous use): a new cluster set waits for its scores."""
+        clusters = slot.clusters
+        if not self.waits_for_scores or clusters is None or not clusters.clusters or clusters.goal_category is None:
+            return True
+        return clusters.set_key() in self.plan.answered_sets
 
     def on_grid(self, message: MapGrid) -> None:
         self._receive(message, "grid")
@@ -147,16 +166,35 @@ class PlannerService(ServiceShell):
         self._receive(message, "goal")
 
     def on_scores(self, message: Scores) -> None:
-        if self.plan is None or message.episode_id != self.plan.episode_id or message.goal_category != self.plan.goal:
-            self.stale.inc()
+        plan = self.plan
+        if not self.uses_scores:
+            self.scores_received.labels("ignored_fbe").inc()
             return
+        if plan is None or message.episode_id != plan.episode_id or message.goal_category != plan.goal:
+            self.scores_received.labels("stale").inc()
+            return
+        self.scores_received.labels("used").inc()
+        # keys of clusters that no longer exist are kept but never looked up: only current clusters are
         for score in message.scores:
-            self.scores[score.key] = (score.pos, score.neg)
+            plan.scores[score.key] = (score.pos, score.neg)
+        plan.answered_sets.add(message.set_key)
+        plan.llm_requests += message.llm_requests
+        plan.llm_tokens += message.llm_tokens
+        for frame_id in sorted(self.inputs):
+            slot = self.inputs.get(frame_id)
+            if slot is not None and slot.map_complete_s is not None and self._scores_ready(slot):
+                self._decide(frame_id)
 
     def tick(self, now_s: float) -> None:
         """Decide a step whose inputs did not all arrive in time, with what it has."""
         for frame_id, slot in sorted(self.inputs.items()):
-            if now_s - slot.first_arrival_s > self.settings.inputs_wait_s and slot.grid is not None \
+            if frame_id not in self.inputs:  # decided in this loop already
+                continue
+            if slot.map_complete_s is not None:
+                if now_s - slot.map_complete_s > self.settings.scores_wait_s:
+                    self.scores_wait_timeouts.inc()
+                    self._decide(frame_id)
+            elif now_s - slot.first_arrival_s > self.settings.inputs_wait_s and slot.grid is not None \
                     and slot.frontiers is not None:
                 self.incomplete.inc()
                 self._decide(frame_id)
@@ -196,7 +234,7 @@ class PlannerService(ServiceShell):
         publish(Stream.ACTION, ActionCommand, action=action, **common)
         publish(Stream.SUBGOAL, Subgoal, **subgoal, **common)
         publish(Stream.STATUS, EpisodeStatus, steps=plan.steps, path_length_m=plan.path_length_m,
-                outcome=plan.outcome, **common)
+                outcome=plan.outcome, llm_requests=plan.llm_requests, llm_tokens=plan.llm_tokens, **common)
         plan.last_subgoal = subgoal
 
     def _choose(self, slot: _StepInputs, pose: Pose2D, full_spec: GridSpec) -> tuple[Action, dict[str, Any]]:
@@ -232,14 +270,14 @@ class PlannerService(ServiceShell):
         self._note_reached_target(pose)
         cells = [self._unexhausted(f.cells, full_spec) - np.array([r0, c0], dtype=np.int64)
                  for f in slot.frontiers.frontiers]
-        choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
+        choice = self._choose_frontier(cells, field_, spec, centers, pos, neg)
         if choice is None and plan.collision_cells:
             # Collision patches can wall the robot into a pocket; forget them before giving up.
             plan.collision_cells.clear()
             self.collisions_forgotten.inc()
             field_ = self._distance_field(window, spec, pose, (r0, c0))
             if field_ is not None:
-                choice = choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
+                choice = self._choose_frontier(cells, field_, spec, centers, pos, neg)
         if choice is None and plan.scan_turns < self._full_turn_steps:
             # Nothing reachable in view (the first frame may face a wall): look all around first.
             plan.scan_turns += 1
@@ -253,6 +291,12 @@ class PlannerService(ServiceShell):
         return self._follow(field_, spec, pose, choice.target_cell), {
             **none, "mode": "explore", "frontier_id": frontier.id, "h": float(choice.h[choice.index]),
             **self._target_xy(spec, choice.target_cell)}
+
+    def _choose_frontier(self, cells: list[np.ndarray], field_: DistanceField, spec: GridSpec, centers: np.ndarray,
+                         pos: np.ndarray, neg: np.ndarray):
+        if self.settings.policy == "greedy":
+            return choose_frontier_toward_cluster(cells, field_, spec, centers, pos)
+        return choose_frontier(cells, field_, spec, centers, pos, neg, self.params)
 
     def _distance_field(self, window: np.ndarray, spec: GridSpec, pose: Pose2D,
                         window_origin: tuple[int, int]) -> DistanceField | None:
@@ -293,13 +337,14 @@ class PlannerService(ServiceShell):
         """Cluster centres with their (pos, neg); NaN marks a cluster no scorer has answered for yet."""
         if clusters is None:  # a step decided on timeout without its clusters
             return np.empty((0, 2)), np.empty(0), np.empty(0)
+        scores = self.plan.scores
         n = len(clusters.clusters)
         centers = np.array([(c.center_x_m, c.center_y_m) for c in clusters.clusters], dtype=np.float64).reshape(n, 2)
         pos = np.full(n, np.nan)
         neg = np.full(n, np.nan)
         for i, cluster in enumerate(clusters.clusters):
-            if cluster.key in self.scores:
-                pos[i], neg[i] = self.scores[cluster.key]
+            if cluster.key in scores:
+                pos[i], neg[i] = scores[cluster.key]
         return centers, pos, neg
 
     def _follow(self, field_: DistanceField, spec: GridSpec, pose: Pose2D, target: tuple[int, int]) -> Action:
@@ -316,11 +361,12 @@ class PlannerService(ServiceShell):
     def state(self) -> dict[str, Any]:
         plan = self.plan
         recent = np.array(self.decision_s) * 1000 if self.decision_s else np.zeros(1)
-        return {"service": self.name, "method": self.settings.method,
+        return {"service": self.name, "policy": self.settings.policy, "scores_wait_s": self.settings.scores_wait_s,
                 "episode_id": plan.episode_id if plan else None, "goal": plan.goal if plan else None,
                 "steps": plan.steps if plan else 0, "outcome": plan.outcome if plan else None,
                 "path_length_m": round(plan.path_length_m, 3) if plan else 0.0,
-                "subgoal": plan.last_subgoal if plan else {}, "scored_clusters": len(self.scores),
+                "subgoal": plan.last_subgoal if plan else {}, "scored_clusters": len(plan.scores) if plan else 0,
+                "answered_sets": len(plan.answered_sets) if plan else 0,
                 "decision_ms": {"mean": round(float(recent.mean()), 3),
                                 "p50": round(float(np.percentile(recent, 50)), 3),
                                 "p99": round(float(np.percentile(recent, 99)), 3), "count": len(self.decision_s)}}

@@ -13,6 +13,7 @@ from services.planner.scoring import (
     ScoringInputError,
     ScoringParams,
     choose_frontier,
+    choose_frontier_toward_cluster,
     frontier_score,
     frontier_scores,
 )
@@ -168,3 +169,22 @@ def test_mismatched_cluster_arrays_are_rejected():
         choose_frontier([column_frontier(130)], field, spec, np.zeros((2, 2)), np.zeros(3), np.zeros(2))
     with pytest.raises(ScoringInputError):
         choose_frontier([np.zeros((4, 3), dtype=np.int32)], field, spec, *NO_CLUSTERS)
+
+
+def test_greedy_heads_for_the_frontier_nearest_the_named_cluster_even_when_it_is_far():
+    field, spec = open_field()
+    near, far = column_frontier(110), column_frontier(190)  # 0.5 m and 4.5 m from the agent
+    centers = np.array([cell_xy(spec, 100, 112), cell_xy(spec, 100, 195)])
+    choice = choose_frontier_toward_cluster([near, far], field, spec, centers, np.array([0.2, 0.7]))
+    assert choice.index == 1 and choice.cluster_index == 1
+    # without a named cluster the near frontier wins
+    assert choose_frontier([near, far], field, spec, *NO_CLUSTERS).index == 0
+
+
+def test_greedy_without_a_named_cluster_is_plain_frontier_exploration():
+    field, spec = open_field()
+    near, far = column_frontier(110), column_frontier(190)
+    centers = np.array([cell_xy(spec, 100, 195)])
+    for pos in (np.array([np.nan]), np.array([0.0])):
+        choice = choose_frontier_toward_cluster([near, far], field, spec, centers, pos)
+        assert choice.index == 0 and choice.cluster_index == -1

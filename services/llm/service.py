@@ -1,0 +1,234 @@
+"""LLM service shell: polls a language model about each robot's new cluster sets, off the control loop.
+
+It listens to the clusters of every robot (``lfg/*/map/clusters``). Each distinct cluster set (by
+`Clusters.set_key`) is answered once per episode: from the SQLite cache at once, or by the scorer
+on an asyncio loop in a worker thread, so a slow model never holds up the bus. Per robot at most
+one set is being asked and one waits; a newer set replaces the waiting one, and the one being
+asked is cancelled when the episode changes or when it shares no cluster with the newest set (its
+scores could match nothing the planner will see). Answers go out on ``lfg/<robot>/llm/scores``
+with the clusters keyed by content; clusters that could not be scored are listed as unscored.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import threading
+from collections import Counter as Tally
+from dataclasses import dataclass, field
+from typing import Any
+
+from prometheus_client import Counter, Gauge, Histogram
+
+from services.llm.backends import OpenAIChatClient
+from services.llm.cache import AnswerCache
+from services.llm.embedded import EmbeddedLlamaServer, EmbeddedModelError
+from services.llm.prompts import ClusterDescription, describe_clusters
+from services.llm.scorer import VARIANTS, ClusterScorer, SamplingSettings, SetScores
+from shared.config import LlmSettings
+from shared.keys import ANY_ROBOT, Stream
+from shared.messages import Clusters, ClusterScore, Scores
+from shared.runner import ServiceContext, ServiceShell, ServiceStartError
+
+log = logging.getLogger(__name__)
+
+ANSWERED_SETS_KEPT = 4096
+
+
+@dataclass
+class _Job:
+    robot_id: str
+    episode_id: str
+    frame_id: int
+    goal: str
+    set_key: str
+    clusters: list[ClusterDescription]
+    all_keys: list[str]  # every cluster of the message, shown to the model or not
+    future: concurrent.futures.Future | None = None
+
+
+@dataclass
+class _RobotQueue:
+    running: _Job | None = None
+    waiting: _Job | None = None
+    episode_id: str | None = None
+    answered: set[str] = field(default_factory=set)
+
+
+class LlmService(ServiceShell):
+    name = "llm"
+    tick_interval_s = 0.5
+
+    def __init__(self, settings: LlmSettings) -> None:
+        self.settings = settings
+        self.robots: dict[str, _RobotQueue] = {}
+        self.embedded: EmbeddedLlamaServer | None = None
+        self.client: OpenAIChatClient | None = None
+        self.loop = asyncio.new_event_loop()
+        self._loop_thread = threading.Thread(target=self.loop.run_forever, name="llm-asyncio", daemon=True)
+        self.totals: Tally[str] = Tally()
+
+    # ------------------------------------------------------------------ start and stop
+
+    def setup(self, ctx: ServiceContext) -> None:
+        self.ctx = ctx
+        s = self.settings
+        r = ctx.registry
+        self.sets = Counter("lfg_llm_cluster_sets_total", "Cluster sets by what became of them", ["outcome"],
+                            registry=r)
+        self.replies = Counter("lfg_llm_replies_total", "Model replies by parse status", ["status"], registry=r)
+        self.failures = Counter("lfg_llm_failed_requests_total", "Requests that got no reply after retries",
+                                ["reason"], registry=r)
+        self.set_seconds = Histogram("lfg_llm_set_seconds", "Time to score one cluster set",
+                                     buckets=(0.01, 0.1, 0.5, 1, 2, 5, 10, 20, 60, 120), registry=r)
+        self.in_flight = Gauge("lfg_llm_sets_in_flight", "Cluster sets being scored now", registry=r)
+        model_name = self._start_backend(r) if VARIANTS[s.variant].kind != "random" else "none"
+        self.cache = AnswerCache(s.cache_path)
+        self.scorer = ClusterScorer(
+            s.variant, self.client, model_name,
+            SamplingSettings(n_samples=s.n_samples, temperature=s.temperature, max_tokens=s.max_tokens, seed=s.seed,
+                             reasonings_kept=s.reasonings_kept),
+            cache=self.cache, count_reply=lambda st: self.replies.labels(st).inc(),
+            count_error=lambda reason: self.failures.labels(reason).inc())
+        self._loop_thread.start()
+        ctx.subscribe(Stream.CLUSTERS, self.on_clusters, robot=ANY_ROBOT)
+        log.info("llm scorer ready", extra={"variant": s.variant, "backend": s.backend, "model": model_name})
+
+    def _start_backend(self, registry: Any) -> str:
+        s = self.settings
+        if s.backend == "embedded":
+            self.embedded = EmbeddedLlamaServer(s.gguf_path, n_parallel=s.embedded_parallel,
+                                                ctx_per_slot=s.embedded_ctx_per_slot, n_threads=s.embedded_threads)
+            try:
+                base_url = self.embedded.start()
+            except EmbeddedModelError as exc:
+                raise ServiceStartError(str(exc)) from None
+            model, api_key = self.embedded.model_name, None
+        else:
+            base_url, model = s.base_url, s.model
+            api_key = s.api_key.get_secret_value() if s.api_key else None
+        self.client = OpenAIChatClient(base_url, model, api_key, timeout_s=s.timeout_s, max_retries=s.max_retries,
+                                       backoff_s=s.backoff_s, max_retry_after_s=s.max_retry_after_s,
+                                       concurrency=s.concurrency, registry=registry)
+        return model
+
+    def close(self) -> None:
+        for robot in self.robots.values():
+            for job in (robot.running, robot.waiting):
+                if job and job.future:
+                    job.future.cancel()
+        if self.client is not None and self.loop.is_running():
+            try:
+                asyncio.run_coroutine_threadsafe(self.client.aclose(), self.loop).result(timeout=5)
+            except (concurrent.futures.TimeoutError, RuntimeError):
+                pass
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        if self.embedded is not None:
+            self.embedded.stop()
+        if hasattr(self, "cache"):
+            self.cache.close()
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_clusters(self, message: Clusters) -> None:
+        if message.goal_category is None or not message.clusters:
+            return
+        robot = self.robots.setdefault(message.robot_id, _RobotQueue())
+        if robot.episode_id != message.episode_id:
+            robot.episode_id = message.episode_id
+            robot.answered.clear()
+            robot.waiting = None
+            if robot.running is not None:
+                self._cancel(robot.running, "episode_changed")
+        set_key = message.set_key()
+        queued = [j.set_key for j in (robot.running, robot.waiting) if j is not None]
+        if set_key in robot.answered or set_key in queued:
+            return
+        all_keys = [c.key for c in message.clusters]
+        clusters = describe_clusters(message.clusters, self.settings.max_clusters,
+                                     self.settings.max_labels_per_cluster)
+        job = _Job(message.robot_id, message.episode_id, message.frame_id, message.goal_category, set_key,
+                   clusters, all_keys)
+        if not clusters:
+            self._publish(job, SetScores([], [], []))
+            return
+        hit = self.scorer.cached(job.goal, clusters)
+        if hit is not None:
+            self.sets.labels("cached").inc()
+            self._publish(job, hit)
+            return
+        if robot.running is None:
+            self._start(robot, job)
+            return
+        if not set(robot.running.all_keys) & set(all_keys):
+            self._cancel(robot.running, "disjoint")
+            self._start(robot, job)
+            return
+        if robot.waiting is not None:
+            self.sets.labels("superseded").inc()
+        robot.waiting = job
+
+    def _cancel(self, job: _Job, why: str) -> None:
+        if job.future is not None and job.future.cancel():
+            self.sets.labels(f"cancelled_{why}").inc()
+        robot = self.robots[job.robot_id]
+        if robot.running is job:
+            robot.running = None
+
+    def _start(self, robot: _RobotQueue, job: _Job) -> None:
+        robot.running = job
+        self.in_flight.inc()
+        job.future = asyncio.run_coroutine_threadsafe(self.scorer.compute(job.goal, job.clusters), self.loop)
+        job.future.add_done_callback(lambda future: self.ctx.call_soon(lambda: self._finished(job, future)))
+
+    def _finished(self, job: _Job, future: concurrent.futures.Future) -> None:
+        """On the loop thread: publish the answer and start the set that waited."""
+        self.in_flight.dec()
+        robot = self.robots[job.robot_id]
+        if robot.running is job:
+            robot.running = None
+        if not future.cancelled():
+            exc = future.exception()
+            if exc is not None:
+                self.sets.labels("error").inc()
+                log.error("scoring failed", extra={"robot_id": job.robot_id, "detail": repr(exc)[:300]})
+            elif job.episode_id == robot.episode_id:
+                result: SetScores = future.result()
+                self.set_seconds.observe(result.latency_s)
+                self.sets.labels("scored" if not result.unscored() else "unscored").inc()
+                self._publish(job, result)
+        if robot.running is None and robot.waiting is not None:
+            waiting, robot.waiting = robot.waiting, None
+            self._start(robot, waiting)
+
+    def _publish(self, job: _Job, result: SetScores) -> None:
+        robot = self.robots[job.robot_id]
+        robot.answered.add(job.set_key)
+        if len(robot.answered) > ANSWERED_SETS_KEPT:
+            robot.answered.clear()
+        scored = result.scored()
+        scored_keys = {key for key, _, _ in scored}
+        self.totals["published"] += 1
+        self.totals["llm_requests"] += result.requests
+        self.totals["llm_tokens"] += result.tokens
+        self.ctx.publish(
+            Stream.SCORES, Scores, robot=job.robot_id, episode_id=job.episode_id, frame_id=job.frame_id,
+            goal_category=job.goal, variant=self.settings.variant, set_key=job.set_key,
+            scores=[ClusterScore(key=k, pos=p, neg=n) for k, p, n in scored],
+            unscored=[k for k in job.all_keys if k not in scored_keys], reasonings=result.reasonings,
+            llm_requests=result.requests, llm_tokens=result.tokens, cached=result.cached,
+            latency_s=round(result.latency_s, 4))
+
+    # ------------------------------------------------------------------ inspection
+
+    def state(self) -> dict[str, Any]:
+        s = self.settings
+        return {"service": self.name, "variant": s.variant, "backend": s.backend,
+                "base_url": self.client.base_url if self.client else None,
+                "scorer": self.scorer.describe() if hasattr(self, "scorer") else {},
+                "client": self.client.stats() if self.client else {}, "totals": dict(self.totals),
+                "robots": {rid: {"episode_id": r.episode_id, "answered_sets": len(r.answered),
+                                 "running": r.running.set_key if r.running else None,
+                                 "waiting": r.waiting.set_key if r.waiting else None}
+                           for rid, r in self.robots.items()}}

@@ -1,0 +1,148 @@
+"""Scoring cluster sets (services/llm/scorer.py) against a real, scripted HTTP model, and the cache."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from services.llm.backends import OpenAIChatClient
+from services.llm.cache import AnswerCache
+from services.llm.prompts import describe_clusters
+from services.llm.scorer import VARIANTS, ClusterScorer, SamplingSettings
+from shared.messages import ClusterInfo
+from shared.scripted_llm import Script, ScriptedLLMServer
+
+GOAL = "toilet"
+
+
+def _clusters(*label_sets: tuple[str, ...]) -> list:
+    infos = [ClusterInfo(id=i, key=", ".join(sorted(labels)), labels=sorted(labels), center_x_m=float(i),
+                         center_y_m=0.0, instance_count=len(labels)) for i, labels in enumerate(label_sets)]
+    return describe_clusters(infos)
+
+
+# numbered by text: 1 = "bathtub, sink", 2 = "bed, dresser", 3 = "couch, tv"
+CLUSTERS = _clusters(("sink", "bathtub"), ("bed", "dresser"), ("tv", "couch"))
+
+
+def _by_polarity(positive: str, negative: str):
+    def reply(messages: list[dict[str, str]]) -> str:
+        return negative if "avoid" in messages[-1]["content"] else positive
+    return reply
+
+
+@pytest.fixture()
+def server():
+    with ScriptedLLMServer() as server:
+        yield server
+
+
+def _score(server: ScriptedLLMServer, variant: str, clusters=CLUSTERS, cache: AnswerCache | None = None,
+           n_samples: int = 4, counts: dict | None = None, retries: int = 0):
+    async def run():
+        client = OpenAIChatClient(server.base_url, "scripted", timeout_s=2.0, max_retries=retries, backoff_s=0.01)
+        scorer = ClusterScorer(variant, client, "scripted", SamplingSettings(n_samples=n_samples), cache=cache,
+                               count_reply=lambda st: counts.__setitem__(st, counts.get(st, 0) + 1)
+                               if counts is not None else None)
+        try:
+            return await scorer.score(GOAL, clusters)
+        finally:
+            await client.aclose()
+    return asyncio.run(run())
+
+
+def test_lfg_fractions_come_from_positive_and_negative_polls(server):
+    replies = iter(["Reasoning: a bathroom.\nAnswer: 1", "Reasoning: bathroom\nAnswer: 1",
+                    "Reasoning: maybe\nAnswer: 1, 2", "no idea"])
+    server.script = Script(reply=lambda m: "Answer: 2, 3" if "avoid" in m[-1]["content"] else next(replies))
+    counts: dict[str, int] = {}
+    result = _score(server, "lfg", counts=counts)
+    assert result.keys == ["bathtub, sink", "bed, dresser", "couch, tv"]
+    assert result.pos == [0.75, 0.25, 0.0]  # the unparseable fourth sample names nothing
+    assert result.neg == [0.0, 1.0, 1.0]
+    assert result.requests == 8 and result.tokens > 0 and result.complete
+    assert counts == {"ok": 7, "no_answer": 1}
+    assert result.reasonings and result.reasonings[0].startswith("positive: ")
+
+
+def test_each_sample_is_its_own_request_with_its_own_seed(server):
+    server.script = Script(reply="Answer: 1")
+    _score(server, "lfg", n_samples=3)
+    seeds = sorted(r["seed"] for r in server.requests)
+    assert seeds == [0, 1, 2, 1000, 1001, 1002]
+
+
+def test_only_positive_asks_no_negative_question_and_ask_asks_once(server):
+    server.script = Script(reply=_by_polarity("Answer: 1", "Answer: 3"))
+    only_pos = _score(server, "only-positive")
+    assert only_pos.neg == [0.0, 0.0, 0.0] and only_pos.pos == [1.0, 0.0, 0.0]
+    assert all("avoid" not in r["messages"][-1]["content"] for r in server.requests)
+    server.requests.clear()
+    ask = _score(server, "ask")
+    assert ask.requests == 2 and ask.pos == [1.0, 0.0, 0.0] and ask.neg == [0.0, 0.0, 1.0]
+
+
+def test_no_cot_variant_asks_for_a_short_answer_without_reasoning(server):
+    server.script = Script(reply="Answer: 2")
+    result = _score(server, "no-cot")
+    assert result.pos == [0.0, 1.0, 0.0]
+    assert all(r["max_tokens"] < 64 for r in server.requests)
+    assert "Reasoning" not in server.requests[0]["messages"][2]["content"]
+
+
+@pytest.mark.parametrize("reply", ["Answer: 99", "Answer: all of them", "", "I would look in the bathroom."])
+def test_a_model_that_never_keeps_the_format_leaves_the_set_unscored(server, reply):
+    server.script = Script(reply=reply)
+    result = _score(server, "lfg")
+    assert result.scored() == [] and result.unscored() == result.keys
+    assert result.complete  # the model answered, badly: asking again would give the same
+
+
+def test_an_unreachable_model_leaves_the_set_unscored_and_is_not_cached(server, tmp_path):
+    server.script = Script(always_status=500)
+    cache = AnswerCache(tmp_path / "cache.sqlite")
+    result = _score(server, "lfg", cache=cache)
+    assert result.unscored() == result.keys and not result.complete and result.requests == 0
+    assert cache.size() == 0
+
+
+def test_logprobs_variant_scores_each_cluster_by_p_yes(server):
+    server.script = Script(yes_logprob=-0.5)
+    result = _score(server, "logprobs")
+    assert result.requests == len(CLUSTERS)
+    assert all(r.get("logprobs") and r["max_tokens"] == 1 for r in server.requests)
+    assert result.pos == pytest.approx([0.6065] * 3, abs=1e-3)
+    assert [p + n for p, n in zip(result.pos, result.neg)] == pytest.approx([1.0] * 3)
+
+
+def test_random_variant_needs_no_model_and_repeats_for_the_same_seed():
+    scorer = ClusterScorer("random", None, "none", SamplingSettings(seed=3))
+    first = asyncio.run(scorer.score(GOAL, CLUSTERS))
+    again = asyncio.run(ClusterScorer("random", None, "none", SamplingSettings(seed=3)).score(GOAL, CLUSTERS))
+    other = asyncio.run(ClusterScorer("random", None, "none", SamplingSettings(seed=4)).score(GOAL, CLUSTERS))
+    assert first.pos == again.pos and first.neg == again.neg and first.pos != other.pos
+    assert all(0.0 <= v <= 1.0 for v in first.pos + first.neg)
+
+
+def test_cache_answers_the_same_set_again_without_asking_even_after_a_restart(server, tmp_path):
+    server.script = Script(reply=_by_polarity("Answer: 1", "Answer: 3"))
+    path = tmp_path / "cache.sqlite"
+    first = _score(server, "lfg", cache=AnswerCache(path))
+    asked = server.request_count
+    # the same label sets under other keys and in another order, after a "restart" (a new cache object)
+    again = _score(server, "lfg", clusters=_clusters(("couch", "tv"), ("bed", "dresser"), ("bathtub", "sink")),
+                   cache=AnswerCache(path))
+    assert server.request_count == asked
+    assert again.cached and again.pos == first.pos and again.neg == first.neg
+    # another goal or variant is another question
+    _score(server, "only-positive", cache=AnswerCache(path))
+    assert server.request_count > asked
+
+
+def test_every_variant_of_the_paper_is_known():
+    assert set(VARIANTS) == {"lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs"}
+    with pytest.raises(ValueError, match="unknown variant"):
+        ClusterScorer("oracle", None, "none")
+    with pytest.raises(ValueError, match="needs a language model"):
+        ClusterScorer("lfg", None, "none")
