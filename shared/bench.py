@@ -114,10 +114,10 @@ def _house_cluster_sets(houses: int, seed: int, threshold_m: float) -> list[tupl
     sets = []
     for h in range(houses):
         house = generate_house(seed + h)
-        present = sorted(house.categories & set(GOAL_CATEGORIES))
+        present = sorted(house.categories() & set(GOAL_CATEGORIES))
         goal = present[h % len(present)] if present else GOAL_CATEGORIES[0]
         instances = [ObjectInstance(id=i, label=o.category, x_m=o.center[0], y_m=o.center[1], sightings=1,
-                                   last_seen_step=0)
+                                   last_seen_step=0, max_confidence=1.0)
                      for i, o in enumerate(house.objects) if o.category != goal]
         clusters = cluster_instances(instances, threshold_m)
         infos = [ClusterInfo(id=c.id, key=c.key, labels=list(c.labels), center_x_m=c.center_xy[0],

@@ -205,9 +205,11 @@ class ServiceRunner:
         self._session = open_session(self.settings.router_endpoints, self.settings.connect_timeout_s,
                                      self.settings.zenoh_config_file)
         ctx = ServiceContext(self.shell.name, self.settings, self._session, self.metrics, self.inbox)
-        token = self._session.liveliness().declare_token(liveliness_key(self.settings.robot_id, self.shell.name))
+        token = None
         try:
             self.shell.setup(ctx)
+            # alive means ready: a service whose setup is slow (a model loading) is not counted as up before
+            token = self._session.liveliness().declare_token(liveliness_key(self.settings.robot_id, self.shell.name))
             self._state = self.shell.state()
             self._serve_http(self._app(ctx))
             log.info("service up", extra={"robot_id": self.settings.robot_id, "http_port": self.http_port,
@@ -222,7 +224,8 @@ class ServiceRunner:
             except Exception:
                 log.exception("shell close failed")
             ctx.close()
-            token.undeclare()
+            if token is not None:
+                token.undeclare()
             self._session.close()
 
     def stop(self) -> None:

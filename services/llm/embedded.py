@@ -71,7 +71,8 @@ class EmbeddedLlamaServer:
 
     def __init__(self, model_path: Path | None = None, host: str = "127.0.0.1", port: int = 0,
                  n_parallel: int = 4, ctx_per_slot: int = 2048, n_threads: int = 2,
-                 start_timeout_s: float = 60.0, *, verbosity: int = QUIET_VERBOSITY) -> None:
+                 start_timeout_s: float = 60.0, *, verbosity: int = QUIET_VERBOSITY,
+                 cache_prompt: bool = False) -> None:
         self.model_path = Path(model_path) if model_path is not None else None
         self.host = host
         self.port = port
@@ -80,6 +81,7 @@ class EmbeddedLlamaServer:
         self.n_threads = n_threads
         self.start_timeout_s = start_timeout_s
         self.verbosity = verbosity
+        self.cache_prompt = cache_prompt
         self._server: Any = None
         self._base_url: str | None = None
         self._lock = threading.Lock()
@@ -158,7 +160,10 @@ class EmbeddedLlamaServer:
         params.n_ctx = self.ctx_per_slot * self.n_parallel  # llama.cpp splits n_ctx across slots
         params.cpuparams.n_threads = self.n_threads
         params.cpuparams_batch.n_threads = self.n_threads
-        params.cache_prompt = False  # a reused prompt cache shifts logits, so a fixed seed would not repeat
+        # Reusing a slot's cached prompt prefix skips most of the prompt's evaluation (the instructions and
+        # the example are the same in every request), but it shifts logits slightly, so with it a fixed
+        # seed is no longer guaranteed to repeat exactly.
+        params.cache_prompt = self.cache_prompt
         params.verbosity = self.verbosity
         return params
 

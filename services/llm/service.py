@@ -99,7 +99,8 @@ class LlmService(ServiceShell):
         s = self.settings
         if s.backend == "embedded":
             self.embedded = EmbeddedLlamaServer(s.gguf_path, n_parallel=s.embedded_parallel,
-                                                ctx_per_slot=s.embedded_ctx_per_slot, n_threads=s.embedded_threads)
+                                                ctx_per_slot=s.embedded_ctx_per_slot, n_threads=s.embedded_threads,
+                                                cache_prompt=s.embedded_cache_prompt)
             try:
                 base_url = self.embedded.start()
             except EmbeddedModelError as exc:

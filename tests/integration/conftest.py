@@ -7,16 +7,19 @@ from pathlib import Path
 import pytest
 
 from shared.bus import open_session
-from shared.stack import Stack
+from shared.stack import ALL_SERVICES, Stack
 
 
 @pytest.fixture(scope="session")
 def stack(tmp_path_factory) -> Stack:
     log_dir = tmp_path_factory.mktemp("stack-logs")
-    stack = Stack.on_free_ports("it1", env={"LFG_LOG_LEVEL": "INFO", "LFG_SIM_ACTION_TIMEOUT_S": "3"},
+    # FBE, with the LLM service beside it (random scores, which an FBE planner ignores) so that every
+    # service is exercised by the stack tests
+    stack = Stack.on_free_ports("it1", env={"LFG_LOG_LEVEL": "INFO", "LFG_SIM_ACTION_TIMEOUT_S": "3",
+                                            "LFG_LLM_VARIANT": "random", "LFG_LLM_CACHE_PATH": ""},
                                 log_dir=Path(log_dir))
     try:
-        stack.ensure(timeout_s=90)
+        stack.ensure(ALL_SERVICES, timeout_s=90)
         yield stack
     finally:
         stack.stop()

@@ -15,7 +15,7 @@ from services.sim.generator import generate_house
 from services.sim.house import save_house
 from shared.episode_client import run_episode
 from shared.keys import Stream, key_expr, stream_of
-from shared.stack import ROBOT_SERVICES
+from shared.stack import ALL_SERVICES
 
 pytestmark = pytest.mark.integration
 
@@ -47,7 +47,7 @@ class FlowCounter:
 
 
 def test_services_answer_health_state_and_metrics(stack):
-    for service in ROBOT_SERVICES:
+    for service in ALL_SERVICES:
         base = f"http://127.0.0.1:{stack.http_ports[service]}"
         health = httpx.get(f"{base}/healthz", timeout=5).json()
         assert health["service"] == service and health["bus_connected"] is True
