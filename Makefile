@@ -9,9 +9,9 @@ export PYTHONPATH := $(CURDIR)
 
 SEED ?= 1
 WORLD ?= procedural
-METHOD ?= fbe
+METHOD ?= lfg
 
-.PHONY: setup demo test test-slow bench bench-llm up router sim perception mapping planner compose-check clean
+.PHONY: setup demo test test-slow bench bench-llm up router sim perception mapping llm planner compose-check clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -47,7 +47,7 @@ up: $(STAMP)
 # Each service natively against a router started from Python (`make router` in another shell).
 router: $(STAMP)
 	$(PY) -m shared.router
-sim perception mapping planner: $(STAMP)
+sim perception mapping llm planner: $(STAMP)
 	$(PY) -m services.$@
 
 compose-check: $(STAMP)

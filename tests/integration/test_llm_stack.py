@@ -198,3 +198,38 @@ def test_lfg_episode_with_the_embedded_llama_cpp_model_runs_to_the_end(tmp_path)
     assert llm["totals"]["published"] > 0 and llm["client"]["completion_tokens"] > 0
     assert status["llm_requests"] > 0 and status["llm_tokens"] > 0
     assert (tmp_path / "cache.sqlite").is_file()
+
+
+def _cluster_set(robot: str, episode: str, frame: int, *label_sets: tuple[str, ...]) -> Clusters:
+    return Clusters(robot_id=robot, seq=frame, stamp_s=time.time(), episode_id=episode, frame_id=frame,
+                    goal_category="bed", threshold_m=6.0, clusters=[
+                        ClusterInfo(id=i, key=", ".join(sorted(labels)), labels=sorted(labels), center_x_m=float(i),
+                                    center_y_m=0.0, instance_count=1) for i, labels in enumerate(label_sets)])
+
+
+def test_stale_cluster_sets_are_cancelled_or_superseded_and_never_answered(llm_stack, llm_session, scripted):
+    robot = "queue-robot"
+    scripted.script = Script(delay_s=0.4, reply="Answer: 1")
+    got: list[Scores] = []
+    sub = llm_session.declare_subscriber(key_expr(robot, Stream.SCORES),
+                                         lambda s: got.append(decode(s.payload.to_bytes(), Scores)))
+    key = key_expr(robot, Stream.CLUSTERS)
+    first = _cluster_set(robot, "q-1", 1, ("sink",))
+    disjoint = _cluster_set(robot, "q-1", 2, ("oven",))              # shares nothing: `first` is dropped
+    overlapping = _cluster_set(robot, "q-1", 3, ("oven",), ("tv",))  # waits for `disjoint`
+    newest = _cluster_set(robot, "q-1", 4, ("oven",), ("tv", "couch"))  # replaces `overlapping` in the queue
+    cancelled_before = _metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="cancelled_disjoint")
+    superseded_before = _metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="superseded")
+    try:
+        for message in (first, disjoint, overlapping, newest):
+            llm_session.put(key, encode(message))
+            time.sleep(0.05)
+        deadline = time.monotonic() + 30
+        while len(got) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)  # room for an answer that should not come
+    finally:
+        sub.undeclare()
+    assert [s.set_key for s in got] == [disjoint.set_key(), newest.set_key()]
+    assert _metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="cancelled_disjoint") == cancelled_before + 1
+    assert _metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="superseded") == superseded_before + 1
