@@ -10,6 +10,8 @@ export PYTHONPATH := $(CURDIR)
 SEED ?= 1
 WORLD ?= procedural
 METHOD ?= lfg
+# lockstep: how long a step may wait for the scores of new clusters; 0 = never (the LLM runs behind)
+SCORES_WAIT_S ?= 0
 
 .PHONY: setup demo test test-slow bench bench-llm up router sim perception mapping llm planner compose-check clean
 
@@ -26,7 +28,8 @@ $(STAMP): pyproject.toml Makefile
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m shared.cli episode --method $(METHOD) --world $(WORLD) --seed $(SEED) --plot runs/demo/episode.png
+	$(PY) -m shared.cli episode --method $(METHOD) --world $(WORLD) --seed $(SEED) --scores-wait-s $(SCORES_WAIT_S) \
+		--plot runs/demo/episode.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -120,7 +120,7 @@ def _cmd_episode(args: argparse.Namespace) -> int:
             "soft_spl": round(result.soft_spl, 4), "dtg_m": round(result.dtg_m, 3), "steps": result.steps,
             "path_length_m": round(result.path_length_m, 3),
             "geodesic_start_m": round(result.geodesic_start_m, 3), "end_reason": result.end_reason,
-            "seed": args.seed, "wall_s": round(wall_s, 2), "llm_requests": 0, "llm_tokens": 0, **status}
+            "seed": args.seed, "wall_s": round(wall_s, 2), **status}
     print(json.dumps(line), flush=True)
     return 0
 

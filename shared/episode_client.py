@@ -10,9 +10,9 @@ from typing import Any
 
 import zenoh
 
-from shared.keys import EPISODE_CONTROL, Stream, key_expr
+from shared.keys import EPISODE_CONTROL, LLM_USAGE, Stream, key_expr
 from shared.messages import (DecodeError, EpisodeRequest, EpisodeResult, EpisodeStarted, EpisodeStatus, Frontiers,
-                             MapGrid, Subgoal, decode, encode)
+                             LlmUsage, LlmUsageQuery, MapGrid, Subgoal, decode, encode)
 
 _seq = itertools.count(1)
 
@@ -29,6 +29,18 @@ def start_episode(session: zenoh.Session, robot: str, timeout_s: float = 60.0, *
             return decode(reply.ok.payload.to_bytes(), EpisodeStarted)
         raise EpisodeError(f"sim refused the episode: {reply.err.payload.to_bytes().decode(errors='replace')}")
     raise EpisodeError("no sim answered the episode request (is the sim service up?)")
+
+
+def llm_usage(session: zenoh.Session, robot: str, episode_id: str, timeout_s: float = 2.0) -> LlmUsage | None:
+    """What the LLM service spent on an episode; None when no LLM service answers (FBE runs without one)."""
+    query = LlmUsageQuery(robot_id=robot, seq=next(_seq), stamp_s=time.time(), episode_id=episode_id)
+    for reply in session.get(key_expr(robot, LLM_USAGE), payload=encode(query), timeout=timeout_s):
+        if reply.ok is not None:
+            try:
+                return decode(reply.ok.payload.to_bytes(), LlmUsage)
+            except DecodeError:
+                return None
+    return None
 
 
 class EpisodeRecorder:
@@ -119,8 +131,15 @@ def run_episode(session: zenoh.Session, robot: str, timeout_s: float = 900.0, **
         while (status is None or status.steps < result.steps) and time.monotonic() < status_deadline:
             time.sleep(0.02)
             status = _latest_status(statuses, started.episode_id)
-        last_status = {"planner_outcome": status.outcome, "planner_steps": status.steps,
-                       "llm_requests": status.llm_requests, "llm_tokens": status.llm_tokens} if status else {}
+        last_status: dict[str, Any] = {"llm_requests": 0, "llm_tokens": 0}
+        if status:
+            last_status.update(planner_outcome=status.outcome, planner_steps=status.steps,
+                               llm_requests_used=status.llm_requests, llm_tokens_used=status.llm_tokens)
+        usage = llm_usage(session, robot, started.episode_id)
+        if usage is not None:
+            last_status.update(llm_requests=usage.requests, llm_tokens=usage.tokens,
+                               llm_sets_scored=usage.sets_scored, llm_cache_hits=usage.sets_cached,
+                               llm_sets_cancelled=usage.sets_cancelled)
         return started, result, last_status
     finally:
         result_sub.undeclare()

@@ -52,6 +52,7 @@ class Stream(Enum):
 
 # Request/reply endpoints (Zenoh queryables), namespaced like streams.
 EPISODE_CONTROL = "sim/episode"
+LLM_USAGE = "llm/usage"  # query: LlmUsageQuery -> LlmUsage
 
 
 def validate_chunk(name: str, what: str) -> str:

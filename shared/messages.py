@@ -461,10 +461,31 @@ class EpisodeStarted(Message):
     geodesic_start_m: Annotated[float, Field(ge=0.0)]
 
 
+class LlmUsageQuery(Message):
+    """Asked of the LLM service on ``lfg/<robot>/llm/usage``: what did this episode cost?"""
+
+    kind: ClassVar[str] = "llm_usage_query"
+    episode_id: EpisodeId
+
+
+class LlmUsage(Message):
+    """Requests and tokens the LLM service spent on one episode's cluster sets so far, cancelled ones
+    included up to the requests that had finished."""
+
+    kind: ClassVar[str] = "llm_usage"
+    episode_id: EpisodeId
+    requests: NonNegInt = 0
+    tokens: NonNegInt = 0
+    sets_scored: NonNegInt = 0  # answered by the model (scored or not)
+    sets_cached: NonNegInt = 0  # answered from the cache
+    sets_cancelled: NonNegInt = 0
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.kind: cls
     for cls in (Frame, Task, Detections, MapGrid, MapSnapshot, Frontiers, Clusters, GoalSighting, Scores,
-                ActionCommand, Subgoal, EpisodeStatus, EpisodeResult, EpisodeRequest, EpisodeStarted)
+                ActionCommand, Subgoal, EpisodeStatus, EpisodeResult, EpisodeRequest, EpisodeStarted,
+                LlmUsageQuery, LlmUsage)
 }
 
 M = TypeVar("M", bound=Message)

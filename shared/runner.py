@@ -85,9 +85,9 @@ class ServiceContext:
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def queryable(self, path: str, handler: Callable[[bytes], bytes]) -> None:
+    def queryable(self, path: str, handler: Callable[[bytes], bytes], robot: str | None = None) -> None:
         """A request/reply endpoint; `handler` runs on the loop thread and returns the reply payload."""
-        key = key_expr(self.robot_id, path)
+        key = key_expr(robot or self.robot_id, path)
         route = _Route(None, handler)
 
         def on_query(query: zenoh.Query) -> None:

@@ -133,15 +133,17 @@ class ClusterScorer:
         hit = self.cached(goal, clusters)
         return hit if hit is not None else await self.compute(goal, clusters)
 
-    async def compute(self, goal: str, clusters: list[ClusterDescription]) -> SetScores:
-        """Ask the model (no cache lookup) and store a complete answer."""
+    async def compute(self, goal: str, clusters: list[ClusterDescription],
+                      on_reply: Callable[[int], None] | None = None) -> SetScores:
+        """Ask the model (no cache lookup) and store a complete answer. `on_reply(tokens)` is called as
+        each request comes back, so what a set cost is known even if it is cancelled half-way."""
         started = time.perf_counter()
         if self.spec.kind == "random":
             result = self._random(goal, clusters)
         elif self.spec.kind == "logprobs":
-            result = await self._logprobs(goal, clusters)
+            result = await self._logprobs(goal, clusters, on_reply)
         else:
-            result = await self._poll(goal, clusters)
+            result = await self._poll(goal, clusters, on_reply)
         result.latency_s = time.perf_counter() - started
         if result.complete:
             self.cache.put(self._key(goal, clusters),
@@ -159,14 +161,18 @@ class ClusterScorer:
             neg.append(float(n))
         return SetScores([c.key for c in clusters], pos, neg)
 
-    async def _ask(self, request: ChatRequest) -> ChatReply | LlmError:
+    async def _ask(self, request: ChatRequest, on_reply: Callable[[int], None] | None) -> ChatReply | LlmError:
         try:
-            return await self.client.chat(request)
+            reply = await self.client.chat(request)
         except LlmError as exc:
             self.count_error(exc.reason)
             return exc
+        if on_reply is not None:
+            on_reply(reply.total_tokens)
+        return reply
 
-    async def _poll(self, goal: str, clusters: list[ClusterDescription]) -> SetScores:
+    async def _poll(self, goal: str, clusters: list[ClusterDescription],
+                    on_reply: Callable[[int], None] | None) -> SetScores:
         s = self.sampling
         n = len(clusters)
         max_tokens = s.max_tokens if self.spec.chain_of_thought else NO_COT_MAX_TOKENS
@@ -176,7 +182,7 @@ class ClusterScorer:
             for i in range(self._samples()):
                 # one request per sample, each with its own seed: repeatable, and servers without `n` work
                 jobs.append(self._ask(ChatRequest(messages, max_tokens=max_tokens, temperature=s.temperature,
-                                                  seed=s.seed + 1000 * p_index + i)))
+                                                  seed=s.seed + 1000 * p_index + i), on_reply))
         replies = await asyncio.gather(*jobs)
         result = SetScores([c.key for c in clusters], [None] * n, [None] * n)
         per_polarity = self._samples()
@@ -203,10 +209,11 @@ class ClusterScorer:
             result.pos, result.neg = list(pos), list(neg)
         return result
 
-    async def _logprobs(self, goal: str, clusters: list[ClusterDescription]) -> SetScores:
+    async def _logprobs(self, goal: str, clusters: list[ClusterDescription],
+                        on_reply: Callable[[int], None] | None) -> SetScores:
         s = self.sampling
         jobs = [self._ask(ChatRequest(yes_no_messages(goal, c), max_tokens=1, temperature=0.0, seed=s.seed,
-                                      top_logprobs=LOGPROB_CANDIDATES)) for c in clusters]
+                                      top_logprobs=LOGPROB_CANDIDATES), on_reply) for c in clusters]
         replies = await asyncio.gather(*jobs)
         result = SetScores([c.key for c in clusters], [None] * len(clusters), [None] * len(clusters))
         for i, reply in enumerate(replies):

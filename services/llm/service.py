@@ -15,6 +15,7 @@ import asyncio
 import concurrent.futures
 import logging
 import threading
+import time
 from collections import Counter as Tally
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,13 +28,14 @@ from services.llm.embedded import EmbeddedLlamaServer, EmbeddedModelError
 from services.llm.prompts import ClusterDescription, describe_clusters
 from services.llm.scorer import VARIANTS, ClusterScorer, SamplingSettings, SetScores
 from shared.config import LlmSettings
-from shared.keys import ANY_ROBOT, Stream
-from shared.messages import Clusters, ClusterScore, Scores
+from shared.keys import ANY_ROBOT, LLM_USAGE, Stream
+from shared.messages import Clusters, ClusterScore, LlmUsage, LlmUsageQuery, Scores, decode, encode
 from shared.runner import ServiceContext, ServiceShell, ServiceStartError
 
 log = logging.getLogger(__name__)
 
 ANSWERED_SETS_KEPT = 4096
+EPISODES_KEPT = 256  # per-episode usage kept for queries
 
 
 @dataclass
@@ -68,6 +70,10 @@ class LlmService(ServiceShell):
         self.loop = asyncio.new_event_loop()
         self._loop_thread = threading.Thread(target=self.loop.run_forever, name="llm-asyncio", daemon=True)
         self.totals: Tally[str] = Tally()
+        # (robot, episode) -> requests, tokens, sets_scored, sets_cached, sets_cancelled; the asyncio thread
+        # adds requests and tokens as replies come back, hence the lock
+        self.usage: dict[tuple[str, str], Tally[str]] = {}
+        self._usage_lock = threading.Lock()
 
     # ------------------------------------------------------------------ start and stop
 
@@ -93,6 +99,7 @@ class LlmService(ServiceShell):
             count_error=lambda reason: self.failures.labels(reason).inc())
         self._loop_thread.start()
         ctx.subscribe(Stream.CLUSTERS, self.on_clusters, robot=ANY_ROBOT)
+        ctx.queryable(LLM_USAGE, self.on_usage_query, robot=ANY_ROBOT)
         log.info("llm scorer ready", extra={"variant": s.variant, "backend": s.backend, "model": model_name})
 
     def _start_backend(self, registry: Any) -> str:
@@ -170,9 +177,24 @@ class LlmService(ServiceShell):
             self.sets.labels("superseded").inc()
         robot.waiting = job
 
+    def _count_usage(self, job: _Job, **counts: int) -> None:
+        with self._usage_lock:
+            key = (job.robot_id, job.episode_id)
+            if key not in self.usage and len(self.usage) >= EPISODES_KEPT:
+                del self.usage[next(iter(self.usage))]
+            self.usage.setdefault(key, Tally()).update(counts)
+
+    def on_usage_query(self, payload: bytes) -> bytes:
+        query = decode(payload, LlmUsageQuery)
+        with self._usage_lock:
+            counts = dict(self.usage.get((query.robot_id, query.episode_id), {}))
+        return encode(LlmUsage(robot_id=query.robot_id, seq=query.seq, stamp_s=time.time(),
+                               episode_id=query.episode_id, **counts))
+
     def _cancel(self, job: _Job, why: str) -> None:
         if job.future is not None and job.future.cancel():
             self.sets.labels(f"cancelled_{why}").inc()
+            self._count_usage(job, sets_cancelled=1)
         robot = self.robots[job.robot_id]
         if robot.running is job:
             robot.running = None
@@ -180,7 +202,11 @@ class LlmService(ServiceShell):
     def _start(self, robot: _RobotQueue, job: _Job) -> None:
         robot.running = job
         self.in_flight.inc()
-        job.future = asyncio.run_coroutine_threadsafe(self.scorer.compute(job.goal, job.clusters), self.loop)
+        def on_reply(tokens: int) -> None:
+            self._count_usage(job, requests=1, tokens=tokens)
+
+        job.future = asyncio.run_coroutine_threadsafe(self.scorer.compute(job.goal, job.clusters, on_reply),
+                                                      self.loop)
         job.future.add_done_callback(lambda future: self.ctx.call_soon(lambda: self._finished(job, future)))
 
     def _finished(self, job: _Job, future: concurrent.futures.Future) -> None:
@@ -206,6 +232,7 @@ class LlmService(ServiceShell):
     def _publish(self, job: _Job, result: SetScores) -> None:
         robot = self.robots[job.robot_id]
         robot.answered.add(job.set_key)
+        self._count_usage(job, **({"sets_cached": 1} if result.cached else {"sets_scored": 1}))
         if len(robot.answered) > ANSWERED_SETS_KEPT:
             robot.answered.clear()
         scored = result.scored()

@@ -103,7 +103,9 @@ def test_scores_from_the_model_reach_the_planner_keyed_by_cluster_content(llm_st
         # "Answer: 1" to both prompts: cluster 1 of each set gets pos = neg = 1, the others 0
         assert sorted(round(s.pos, 3) for s in message.scores)[-1] == 1.0
         assert message.reasonings and message.llm_requests == 6
-    assert status["llm_requests"] > 0 and status["llm_tokens"] > 0
+    # spent by the llm service on this episode >= behind the scores the planner received; 6 per set
+    assert status["llm_requests"] >= status["llm_requests_used"] > 0 and status["llm_tokens"] > 0
+    assert status["llm_requests_used"] == 6 * len([s for s in recorder.scores if s.episode_id == result.episode_id])
     assert _state(llm_stack, "planner")["scored_clusters"] > 0
 
 
