@@ -41,7 +41,8 @@ bench: $(STAMP)
 	$(PY) -m shared.cli bench --episodes 3 --frame-size 160x120
 
 bench-llm: $(STAMP)
-	$(PY) -m shared.cli bench-llm latency --episodes 3 --delays-s 0,3
+	$(PY) -m shared.cli bench-llm latency --episodes 5 --delays-s 0,3
+	$(PY) -m shared.cli bench-llm latency --episodes 5 --delays-s 0,3 --reply blank
 	$(PY) -m shared.cli bench-llm cost --sets 4
 
 up: $(STAMP)

@@ -60,13 +60,17 @@ def run_bench(episodes: int = 3, seed: int = 0, frame_size: str = "160x120", max
 # ---------------------------------------------------------------------------------------------- LLM
 
 
-def _numbered_reply(messages: list[dict[str, str]]) -> str:
-    """A scripted model that always names cluster 1: enough to put scores on the bus."""
-    return "Reasoning: scripted benchmark reply.\nAnswer: 1"
+SCRIPTED_REPLIES = {
+    # names cluster 1 to both prompts: scores that steer the robot
+    "first": "Reasoning: scripted benchmark reply.\nAnswer: 1",
+    # names nothing: every cluster scored 0, so the robot's path is FBE's whatever the delay, and the
+    # two runs time the same decisions
+    "blank": "Reasoning: scripted benchmark reply.\nAnswer:",
+}
 
 
 def run_llm_latency_bench(delays_s: tuple[float, ...] = (0.0, 3.0), episodes: int = 3, seed: int = 0,
-                          max_steps: int = 300) -> dict[str, Any]:
+                          max_steps: int = 300, reply: str = "first") -> dict[str, Any]:
     """Planner decision latency in realtime mode with an LLM answering at once versus slowly.
 
     The LLM is the scripted OpenAI-compatible server of `shared.scripted_llm` (a real HTTP server)
@@ -75,9 +79,9 @@ def run_llm_latency_bench(delays_s: tuple[float, ...] = (0.0, 3.0), episodes: in
     """
     from shared.scripted_llm import Script, ScriptedLLMServer
 
-    report: dict[str, Any] = {"bench": "llm_latency_realtime", "episodes": episodes, "runs": []}
+    report: dict[str, Any] = {"bench": "llm_latency_realtime", "episodes": episodes, "reply": reply, "runs": []}
     for delay_s in delays_s:
-        with ScriptedLLMServer(Script(delay_s=delay_s, reply=_numbered_reply)) as server:
+        with ScriptedLLMServer(Script(delay_s=delay_s, reply=SCRIPTED_REPLIES[reply])) as server:
             stack = Stack.on_free_ports("benchllm", env={
                 "LFG_SIM_MODE": "realtime", "LFG_PLANNER_POLICY": "lfg", "LFG_LLM_VARIANT": "lfg",
                 "LFG_LLM_BACKEND": "openai", "LFG_LLM_BASE_URL": server.base_url, "LFG_LLM_MODEL": "scripted",

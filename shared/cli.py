@@ -167,11 +167,34 @@ def _cmd_bench_llm(args: argparse.Namespace) -> int:
 
     if args.what == "latency":
         delays = tuple(float(d) for d in args.delays_s.split(","))
-        report = run_llm_latency_bench(delays, episodes=args.episodes, seed=args.seed)
+        report = run_llm_latency_bench(delays, episodes=args.episodes, seed=args.seed, reply=args.reply)
     else:
         variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
         report = run_llm_cost_bench(variants, sets=args.sets, seed=args.seed, n_samples=args.n_samples)
     print(json.dumps(report), flush=True)
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from shared.evaluate import EvalError, episode_jobs, parse_methods, run_eval
+    from shared.evalreport import write_report
+
+    out = Path(args.out)
+    try:
+        methods = parse_methods(args.methods, args.cluster_threshold_m)
+        houses = Path(args.houses) if args.houses else None
+        if args.world == "gibson" and houses is None:
+            houses = Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap"))
+        jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
+    except EvalError as exc:
+        raise SystemExit(f"lfg eval: {exc}") from None
+    if args.topology != "processes":
+        raise SystemExit("lfg eval: --topology inproc is not built yet; use processes")
+    run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps)
+    report = write_report(out / "results.jsonl", out, title=f"LFG-Nav eval: {args.world}, {len(jobs)} episodes")
+    print(json.dumps({"out": str(out), "episodes": report["episodes"],
+                      "success": {m: round(s["success"]["mean"], 4) for m, s in report["methods"].items()},
+                      "spl": {m: round(s["spl"]["mean"], 4) for m, s in report["methods"].items()}}), flush=True)
     return 0
 
 
@@ -225,10 +248,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frame-size", default="160x120")
     p.set_defaults(fn=_cmd_bench)
 
+    p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")
+    p.add_argument("--methods", default="fbe,lfg,oracle",
+                   help="comma separated: fbe, lfg, greedy, only-positive, no-cot, ask, random, logprobs, oracle; "
+                        "NAME@Xm runs it at cluster threshold X m (e.g. lfg@3m)")
+    p.add_argument("--world", choices=["procedural", "gibson", "file"], default="procedural")
+    p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/eval")
+    p.add_argument("--topology", choices=["processes", "inproc"], default="processes")
+    p.add_argument("--cluster-threshold-m", type=float, default=None, help="default: the mapping setting (6 m)")
+    p.add_argument("--scores-wait-s", type=float, default=10.0,
+                   help="lockstep: how long a step may wait for the scores of a new cluster set")
+    p.add_argument("--max-steps", type=int, default=500)
+    p.set_defaults(fn=_cmd_eval)
+
     p = sub.add_parser("bench-llm", help="LLM benchmarks: planner latency vs LLM delay; cost per variant")
     p.add_argument("what", choices=["latency", "cost"])
     p.add_argument("--episodes", type=int, default=3, help="latency: episodes per delay")
     p.add_argument("--delays-s", default="0,3", help="latency: LLM delays per request to compare")
+    p.add_argument("--reply", choices=["first", "blank"], default="first",
+                   help="latency: the scripted model names cluster 1 (steers the robot) or nothing (FBE paths)")
     p.add_argument("--variants", default="lfg,only-positive,no-cot,ask,greedy,logprobs,random")
     p.add_argument("--sets", type=int, default=4, help="cost: cluster sets (one generated house each)")
     p.add_argument("--n-samples", type=int, default=10)

@@ -16,7 +16,6 @@ import os
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,12 +23,11 @@ from fastapi import APIRouter
 from prometheus_client import Counter, Histogram
 
 from services.sim.episodes import EpisodeTruth, check_episode, generate_episode, soft_spl, spl
-from services.sim.generator import generate_house
-from services.sim.gibson import load_gibson_world
-from services.sim.house import EpisodeSpec, episodes_path_for, load_episodes, load_house
+from services.sim.catalog import WorldRequestError, load_world
+from services.sim.house import EpisodeSpec
 from services.sim.motion import step_pose
 from services.sim.render import Renderer
-from services.sim.world import World, world_from_house
+from services.sim.world import World
 from shared.actions import Action
 from shared.config import SimSettings
 from shared.geometry import CameraModel, Pose2D
@@ -117,26 +115,10 @@ class SimService(ServiceShell):
         if key in self.worlds:
             self.worlds.move_to_end(key)
             return self.worlds[key]
-        if request.world == "procedural":
-            house = generate_house(request.seed)
-            loaded = (house.name, world_from_house(house), [])
-        elif request.world == "gibson":
-            if not request.house or "/" in request.house or request.house.startswith("."):
-                raise EpisodeRequestError(f"gibson house must be a scene name, got {request.house!r}")
-            path = self.settings.gibson_dir / f"{request.house}.npz"
-            if not path.is_file():
-                raise EpisodeRequestError(f"no Gibson map {path} (set LFG_SIM_GIBSON_DIR)")
-            episodes_file = path.with_name(f"{request.house}.episodes.json")
-            episodes = load_episodes(episodes_file) if episodes_file.is_file() else []
-            loaded = (request.house, load_gibson_world(path), episodes)
-        else:
-            path = Path(request.house or "")
-            if not path.is_file():
-                raise EpisodeRequestError(f"no house file {path}")
-            house = load_house(path)
-            episodes_file = episodes_path_for(path)
-            episodes = load_episodes(episodes_file) if episodes_file.is_file() else []
-            loaded = (house.name, world_from_house(house), episodes)
+        try:
+            loaded = load_world(request.world, request.house, request.seed, self.settings.gibson_dir)
+        except WorldRequestError as exc:
+            raise EpisodeRequestError(str(exc)) from None
         self.worlds[key] = loaded
         if len(self.worlds) > WORLD_CACHE_SIZE:
             self.worlds.popitem(last=False)

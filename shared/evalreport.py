@@ -1,0 +1,390 @@
+"""The report of `lfg eval`: per-method figures with 95% intervals, paired gains over FBE, tables and a plot.
+
+`lfg eval` appends one JSON row per finished episode to ``results.jsonl``; everything here reads only
+those rows, so a report can be rebuilt from a partial or crashed run.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy import stats
+
+log = logging.getLogger(__name__)
+
+# The paper's HM3D ObjectNav results (percent). A different simulator and scene set from ours, so they are
+# reference columns only, never compared statistically.
+PAPER_HM3D: dict[str, dict[str, float]] = {
+    "fbe": {"success": 61.1, "spl": 34.0},
+    "greedy": {"success": 54.4, "spl": 26.9},
+    "lfg": {"success": 68.9, "spl": 36.0},
+    "no-cot": {"success": 62.3},
+    "only-positive": {"success": 64.2},
+    "random": {"success": 61.1},
+    "logprobs": {"success": 60.4},
+    "ask": {"success": 62.4},
+}
+
+TABLE1_METHODS: tuple[str, ...] = ("fbe", "greedy", "lfg", "embedding", "hybrid", "oracle")
+ABLATION_METHODS: tuple[str, ...] = ("only-positive", "no-cot", "ask", "random", "logprobs")
+
+_Z95 = float(stats.norm.ppf(0.975))
+_RUN_TOKEN = re.compile(r"~[0-9a-fA-F]+$")
+_THRESHOLD_SUFFIX = re.compile(r"@([0-9]+(?:\.[0-9]+)?)m?$")
+_MISSING = "—"
+
+
+class EvalReportError(ValueError):
+    """Results that cannot be reported on; ``reason`` is a short label for what is wrong."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Interval:
+    mean: float
+    low: float
+    high: float  # 95% confidence interval
+
+    def excludes_zero(self) -> bool:
+        return self.low > 0 or self.high < 0
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+# ------------------------------------------------------------------------------------------- statistics
+
+
+def _wilson(successes: float, n: int) -> tuple[float, float]:
+    """Wilson score bounds: unlike the normal approximation they stay inside [0, 1] and are sane near 0 or 1."""
+    p = successes / n
+    z2 = _Z95 * _Z95
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = _Z95 * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    # at p = 0 or 1 the bound is exactly p on paper; min/max stop rounding from leaving it a hair off
+    return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
+
+
+def mean_interval(values: Sequence[float], *, binary: bool = False,
+                  clip_to_unit: bool | None = None) -> Interval:
+    """Mean with a 95% interval: Wilson for success rates, Student t otherwise.
+
+    ``clip_to_unit`` None clips the t interval to [0, 1] when every value lies there (rates such as SPL);
+    False never clips, which differences and distances need.
+    """
+    data = np.asarray([float(v) for v in values], dtype=float)
+    n = len(data)
+    if n == 0:
+        raise EvalReportError("empty", "no values to average")
+    if not np.all(np.isfinite(data)):
+        raise EvalReportError("not_finite", "values contain NaN or infinity")
+    mean = float(data.mean())
+    if binary and not np.all((data == 0.0) | (data == 1.0)):
+        raise EvalReportError("not_binary", "binary=True needs values that are 0/1 or booleans")
+    if n == 1:
+        return Interval(mean, mean, mean)
+    if binary:
+        low, high = _wilson(float(data.sum()), n)
+        return Interval(mean, low, high)
+    half = float(stats.t.ppf(0.975, n - 1)) * float(data.std(ddof=1)) / math.sqrt(n)
+    low, high = mean - half, mean + half
+    unit = bool(np.all((data >= 0.0) & (data <= 1.0))) if clip_to_unit is None else clip_to_unit
+    if unit:
+        low, high = max(0.0, low), min(1.0, high)
+    return Interval(mean, low, high)
+
+
+# ------------------------------------------------------------------------------------------------ rows
+
+
+def load_results(path: Path) -> list[dict]:
+    """Rows of results.jsonl; a torn last line is what a crash mid-append leaves, so it only warns."""
+    path = Path(path)
+    numbered = [(number, line) for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+                if line.strip()]
+    rows: list[dict] = []
+    for index, (number, line) in enumerate(numbered):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            row = None
+        if isinstance(row, dict):
+            rows.append(row)
+            continue
+        if index == len(numbered) - 1:
+            log.warning("ignoring a malformed last line (interrupted write?)",
+                        extra={"path": str(path), "line": number})
+            continue
+        raise EvalReportError("malformed_line", f"{path}: line {number} is not a JSON object")
+    return rows
+
+
+def _field(row: dict, name: str, index: int) -> Any:
+    try:
+        return row[name]
+    except KeyError:
+        raise EvalReportError("missing_field", f"row {index} has no {name!r}") from None
+
+
+def _by_method(rows: Sequence[dict]) -> dict[str, list[dict]]:
+    grouped: dict[str, list[dict]] = {}
+    for index, row in enumerate(rows):
+        grouped.setdefault(str(_field(row, "method", index)), []).append(row)
+    return grouped
+
+
+def _numbers(rows: Sequence[dict], name: str, default: float | None = None) -> list[float]:
+    """A numeric column; ``default`` fills rows that lack it (older rows), otherwise a gap is an error."""
+    values = []
+    for index, row in enumerate(rows):
+        value = row.get(name) if default is not None else _field(row, name, index)
+        if value is None:
+            if default is None:
+                raise EvalReportError("missing_field", f"row {index} has no value for {name!r}")
+            value = default
+        values.append(float(value))
+    return values
+
+
+def _threshold_of(method: str, rows: Sequence[dict]) -> float | None:
+    """The sweep's cluster threshold: the rows' own value if they agree, else the name's "@3m" suffix."""
+    recorded = {row.get("cluster_threshold_m") for row in rows} - {None}
+    if len(recorded) == 1:
+        return float(recorded.pop())
+    match = _THRESHOLD_SUFFIX.search(method)
+    return float(match.group(1)) if match else None
+
+
+def summarise(rows: Sequence[dict]) -> dict[str, dict]:
+    """Per-method figures, methods in the order they first finished an episode."""
+    summary: dict[str, dict] = {}
+    for method, group in _by_method(rows).items():
+        dtg = mean_interval(_numbers(group, "dtg_m"), clip_to_unit=False)
+        summary[method] = {
+            "episodes": len(group),
+            "success": mean_interval([bool(_field(r, "success", i)) for i, r in enumerate(group)],
+                                     binary=True).as_dict(),
+            "spl": mean_interval(_numbers(group, "spl")).as_dict(),
+            "soft_spl": mean_interval(_numbers(group, "soft_spl")).as_dict(),
+            "dtg_m": Interval(dtg.mean, max(0.0, dtg.low), dtg.high).as_dict(),  # a distance is never negative
+            "llm_requests_per_episode": float(np.mean(_numbers(group, "llm_requests"))),
+            "llm_tokens_per_episode": float(np.mean(_numbers(group, "llm_tokens"))),
+            "llm_cache_hits_per_episode": float(np.mean(_numbers(group, "llm_cache_hits", default=0.0))),
+            "wall_s_per_episode": float(np.mean(_numbers(group, "wall_s"))),
+            "houses": len({str(_field(r, "house", i)) for i, r in enumerate(group)}),
+            "cluster_threshold_m": _threshold_of(method, group),
+        }
+    return summary
+
+
+def _episode_key(row: dict, index: int) -> tuple[str, str, int]:
+    """What makes two methods' episodes the same episode; the run token only tells runs apart."""
+    episode_id = _RUN_TOKEN.sub("", str(_field(row, "episode_id", index)))
+    return str(_field(row, "house", index)), episode_id, int(_field(row, "seed", index))
+
+
+def paired_differences(rows: Sequence[dict], baseline: str = "fbe",
+                       metric: str = "success") -> dict[str, Interval]:
+    """Mean per-episode gain over the baseline on shared episodes, which cancels out house difficulty.
+
+    If one method ran the same episode twice, its later row counts.
+    """
+    per_method: dict[str, dict[tuple[str, str, int], float]] = {}
+    for index, row in enumerate(rows):
+        method = str(_field(row, "method", index))
+        per_method.setdefault(method, {})[_episode_key(row, index)] = float(_field(row, metric, index))
+    reference = per_method.get(baseline)
+    if reference is None:
+        return {}
+    differences: dict[str, Interval] = {}
+    for method, scores in per_method.items():
+        if method == baseline:
+            continue
+        shared_keys = [key for key in scores if key in reference]
+        if len(shared_keys) < 2:
+            continue
+        differences[method] = mean_interval([scores[k] - reference[k] for k in shared_keys], clip_to_unit=False)
+    return differences
+
+
+# ---------------------------------------------------------------------------------------------- tables
+
+
+def _percent(figure: dict[str, float]) -> str:
+    return f"{100 * figure['mean']:.1f} [{100 * figure['low']:.1f}, {100 * figure['high']:.1f}]"
+
+
+def _metres(figure: dict[str, float]) -> str:
+    return f"{figure['mean']:.2f} [{figure['low']:.2f}, {figure['high']:.2f}]"
+
+
+def _delta(method: str, paired: dict[str, Interval]) -> str:
+    interval = paired.get(method)
+    if interval is None:
+        return _MISSING
+    marker = "*" if interval.excludes_zero() else ""
+    return f"{100 * interval.mean:+.1f} [{100 * interval.low:.1f}, {100 * interval.high:.1f}]{marker}"
+
+
+def _paper(method: str, *keys: str) -> str:
+    figures = PAPER_HM3D.get(method, {})
+    if not any(key in figures for key in keys):
+        return _MISSING
+    return " / ".join(f"{figures[key]:.1f}" if key in figures else _MISSING for key in keys)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def _is_sweep(method: str) -> bool:
+    return "@" in method
+
+
+def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, Interval] | None = None,
+                     world: str = "") -> str:
+    """The paper's tables 1 and 2 (plus a threshold sweep) for our runs, with the paper's HM3D figures beside."""
+    lines = [f"# {title}", ""]
+    if world:
+        lines += [f"World: {world}", ""]
+    if not summary:
+        return "\n".join(lines + ["No episodes.", ""])
+    lines += [("Figures are means with 95% intervals: Wilson for success, Student t for the others. "
+               "The paper's figures are HM3D ObjectNav (another simulator and scene set), for reference only."), ""]
+    delta_header = ["Δ success vs FBE"] if paired is not None else []
+    paired = paired or {}
+
+    def delta(method: str) -> list[str]:
+        return [_delta(method, paired)] if delta_header else []
+
+    main_methods = [m for m in TABLE1_METHODS if m in summary]
+    if main_methods:
+        lines += ["## Methods", ""]
+        lines += _table(
+            ["Method", "Episodes", "Success (%)", "SPL (%)", "Soft SPL (%)", "DTG (m)", "LLM req/ep", "tokens/ep",
+             "Paper HM3D success / SPL", *delta_header],
+            [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]), _percent(s["soft_spl"]),
+              _metres(s["dtg_m"]), f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}",
+              _paper(m, "success", "spl"), *delta(m)]
+             for m in main_methods for s in [summary[m]]])
+        lines.append("")
+
+    others = [m for m in summary if m not in TABLE1_METHODS and m not in ABLATION_METHODS and not _is_sweep(m)]
+    ablations = [m for m in ("lfg", *ABLATION_METHODS) if m in summary] + others
+    if [m for m in ablations if m != "lfg"]:
+        lines += ["## Ablations", ""]
+        lines += _table(
+            ["Method", "Episodes", "Success (%)", "SPL (%)", "LLM req/ep", "tokens/ep", "Paper HM3D success (%)",
+             *delta_header],
+            [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]),
+              f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}", _paper(m, "success"),
+              *delta(m)]
+             for m in ablations for s in [summary[m]]])
+        lines.append("")
+
+    sweep = [m for m in summary if _is_sweep(m)]
+    if sweep:
+        bases = {m.split("@", 1)[0]: None for m in sweep}
+        order = list(bases)
+        sweep.sort(key=lambda m: (order.index(m.split("@", 1)[0]),
+                                  summary[m].get("cluster_threshold_m") or math.inf))
+        lines += ["## Cluster threshold sweep", ""]
+        lines += _table(
+            ["Method", "Threshold (m)", "Episodes", "Success (%)", "SPL (%)", "Soft SPL (%)", "DTG (m)",
+             "LLM req/ep", *delta_header],
+            [[m, _threshold_text(s.get("cluster_threshold_m")), str(s["episodes"]), _percent(s["success"]),
+              _percent(s["spl"]), _percent(s["soft_spl"]), _metres(s["dtg_m"]),
+              f"{s['llm_requests_per_episode']:.1f}", *delta(m)]
+             for m in sweep for s in [summary[m]]])
+        lines.append("")
+
+    if delta_header:
+        lines += [("Δ: mean paired difference over the episodes both methods ran (same house, episode and seed), "
+                   "in percentage points; * marks a 95% interval that excludes 0."), ""]
+    return "\n".join(lines)
+
+
+def _threshold_text(threshold: float | None) -> str:
+    return _MISSING if threshold is None else f"{threshold:g}"
+
+
+# ------------------------------------------------------------------------------------------------ plot
+
+
+def plot_summary(summary: dict[str, dict], out_png: Path, *, title: str = "") -> Path:
+    """Success and SPL per method, side by side, so a glance shows both the gain and its uncertainty."""
+    if not summary:
+        raise EvalReportError("empty", "no methods to plot")
+    methods = list(summary)
+    positions = np.arange(len(methods))
+    fig, axes = plt.subplots(1, 2, figsize=(max(8.0, 1.1 * len(methods) * 2 + 2), 4.5))
+    for ax, metric, label in ((axes[0], "success", "Success (%)"), (axes[1], "spl", "SPL (%)")):
+        means = np.array([100 * summary[m][metric]["mean"] for m in methods])
+        lows = np.array([100 * summary[m][metric]["low"] for m in methods])
+        highs = np.array([100 * summary[m][metric]["high"] for m in methods])
+        errors = np.vstack([np.clip(means - lows, 0, None), np.clip(highs - means, 0, None)])
+        ax.bar(positions, means, yerr=errors, capsize=4, color="tab:blue", alpha=0.75, label="ours (95% CI)")
+        for x, mean, high in zip(positions, means, highs):
+            ax.text(x, high + 1.5, f"{mean:.1f}", ha="center", va="bottom", fontsize=8)
+        paper = [(x, PAPER_HM3D[m][metric]) for x, m in zip(positions, methods)
+                 if metric in PAPER_HM3D.get(m, {})]
+        if paper:
+            xs, ys = zip(*paper)
+            ax.scatter(xs, ys, marker="D", s=28, color="tab:red", zorder=3, label="paper (HM3D)")
+        ax.set_xticks(positions, methods, rotation=30 if len(methods) > 4 else 0, ha="right" if len(methods) > 4
+                      else "center")
+        ax.set_ylabel(label)
+        ax.set_ylim(0, min(110.0, max(float(highs.max()) + 10.0, 20.0)))
+    legend: dict[str, Any] = {}
+    for ax in axes:
+        handles, labels = ax.get_legend_handles_labels()
+        legend.update(zip(labels, handles))
+    # below the panels, so it never hides a bar or its value
+    fig.legend(list(legend.values()), list(legend), loc="lower center", ncol=len(legend), fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)
+    return out_png
+
+
+# ---------------------------------------------------------------------------------------------- report
+
+
+def write_report(results_path: Path, out_dir: Path, *, title: str) -> dict:
+    """summary.json, summary.md and summary.png from one results.jsonl."""
+    rows = load_results(Path(results_path))
+    if not rows:
+        raise EvalReportError("empty", f"{results_path} holds no episodes")
+    summary = summarise(rows)
+    paired = paired_differences(rows, baseline="fbe", metric="success")
+    world = ", ".join(dict.fromkeys(str(row["world"]) for row in rows if row.get("world")))
+    report = {"title": title, "world": world, "episodes": len(rows), "methods": summary,
+              "paired_vs_fbe": {method: interval.as_dict() for method, interval in paired.items()}}
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    markdown = markdown_summary(summary, title=title, paired=paired if "fbe" in summary else None, world=world)
+    (out_dir / "summary.md").write_text(markdown, encoding="utf-8")
+    plot_summary(summary, out_dir / "summary.png", title=title)
+    return report

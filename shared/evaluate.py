@@ -1,0 +1,211 @@
+"""`lfg eval`: the paper's comparison (tables 1 and 2) run through the real services over Zenoh.
+
+Episodes are run method by method on one stack per method (the method decides the planner policy,
+the LLM variant and the cluster threshold, which are start-up settings). Every finished episode is
+appended to OUT/results.jsonl at once; a rerun with the same OUT skips what is done, so a crash or
+Ctrl-C costs at most the episode in flight. The report (summary.json, summary.md, plots) is written
+at the end from results.jsonl alone.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+from tqdm import tqdm
+
+from shared.bus import open_session
+from shared.config import METHODS, method
+from shared.episode_client import run_episode
+from shared.stack import ALL_SERVICES, ROBOT_SERVICES, Stack
+
+log = logging.getLogger(__name__)
+
+ORACLE = "oracle"
+_THRESHOLD = re.compile(r"^(?P<name>[a-z-]+)@(?P<metres>\d+(\.\d+)?)m$")
+
+
+class EvalError(ValueError):
+    """Arguments that cannot make an evaluation (unknown method, no houses)."""
+
+
+@dataclass(frozen=True)
+class EvalMethod:
+    """A method of the comparison, possibly at its own cluster threshold ("lfg@3m")."""
+
+    label: str
+    name: str
+    cluster_threshold_m: float | None
+
+    @property
+    def services(self) -> tuple[str, ...]:
+        return ROBOT_SERVICES if self.name in ("fbe", ORACLE) else ALL_SERVICES
+
+    def env(self) -> dict[str, str]:
+        if self.name == ORACLE:
+            env = {"LFG_PLANNER_POLICY": "lfg"}
+        else:
+            chosen = method(self.name)
+            env = {"LFG_PLANNER_POLICY": chosen.policy}
+            if chosen.variant:
+                env["LFG_LLM_VARIANT"] = chosen.variant
+        if self.cluster_threshold_m is not None:
+            env["LFG_MAPPING_CLUSTER_THRESHOLD_M"] = str(self.cluster_threshold_m)
+        return env
+
+
+def parse_methods(spec: str, cluster_threshold_m: float | None = None) -> list[EvalMethod]:
+    methods = []
+    for label in (part.strip() for part in spec.split(",")):
+        if not label:
+            continue
+        match = _THRESHOLD.match(label)
+        name, threshold = (match["name"], float(match["metres"])) if match else (label, cluster_threshold_m)
+        if name != ORACLE and name not in METHODS:
+            raise EvalError(f"unknown method {name!r}; known: {', '.join([*METHODS, ORACLE])}")
+        methods.append(EvalMethod(label, name, threshold))
+    if not methods:
+        raise EvalError("no methods given")
+    return methods
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """One episode of the evaluation, identified independently of the method that runs it."""
+
+    world: str
+    house: str | None  # Gibson scene name or house file path; None for generated houses
+    seed: int
+    episode_index: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.world}|{Path(self.house).name if self.house else ''}|{self.seed}|{self.episode_index}"
+
+
+def episode_jobs(world: str, episodes: int, seed: int, houses_dir: Path | None) -> list[EpisodeJob]:
+    """The first `episodes` episodes in a stable order spread over the houses (round-robin)."""
+    if world == "procedural":
+        return [EpisodeJob("procedural", None, seed + i, 0) for i in range(episodes)]
+    if houses_dir is None or not houses_dir.is_dir():
+        raise EvalError(f"--world {world} needs --houses DIR (got {houses_dir})")
+    if world == "gibson":
+        houses = sorted(p.stem for p in houses_dir.glob("*.npz"))
+    else:
+        houses = sorted(str(p.resolve()) for p in houses_dir.glob("*.json") if not p.name.endswith(".episodes.json"))
+    if not houses:
+        raise EvalError(f"no {'*.npz' if world == 'gibson' else 'house *.json'} files in {houses_dir}")
+    return [EpisodeJob(world, houses[i % len(houses)], seed, i // len(houses)) for i in range(episodes)]
+
+
+class ResultsLog:
+    """OUT/results.jsonl: one line per finished episode, flushed at once; what is there is done."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.done: set[tuple[str, str]] = set()
+        self.rows: list[dict[str, Any]] = []
+        if path.is_file():
+            for number, line in enumerate(path.read_text().splitlines(), start=1):
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:
+                    log.warning("skipping a torn line of results", extra={"line": number})
+                    continue
+                self.rows.append(row)
+                self.done.add((row["method"], row["job"]))
+
+    def append(self, row: dict[str, Any]) -> None:
+        with self.path.open("a") as out:
+            out.write(json.dumps(row) + "\n")
+            out.flush()
+        self.rows.append(row)
+        self.done.add((row["method"], row["job"]))
+
+
+def _iter_pending(methods: list[EvalMethod], jobs: list[EpisodeJob], results: ResultsLog
+                  ) -> Iterator[tuple[EvalMethod, list[EpisodeJob]]]:
+    for m in methods:
+        pending = [job for job in jobs if (m.label, job.key) not in results.done]
+        if pending:
+            yield m, pending
+
+
+def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *, houses_dir: Path | None = None,
+             scores_wait_s: float = 10.0, max_steps: int = 500, extra_env: dict[str, str] | None = None,
+             episode_timeout_s: float = 3600.0) -> ResultsLog:
+    """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method."""
+    results = ResultsLog(out_dir / "results.jsonl")
+    total = len(methods) * len(jobs)
+    progress = tqdm(total=total, initial=sum(1 for m in methods for j in jobs if (m.label, j.key) in results.done),
+                    desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True)
+    try:
+        for m, pending in _iter_pending(methods, jobs, results):
+            env = {"LFG_LOG_LEVEL": "WARNING", "LFG_PLANNER_SCORES_WAIT_S": str(scores_wait_s),
+                   "LFG_LLM_CACHE_PATH": str((out_dir / "llm-cache.sqlite").resolve()), **(extra_env or {}),
+                   **m.env()}
+            if houses_dir is not None and jobs[0].world == "gibson":
+                env["LFG_SIM_GIBSON_DIR"] = str(houses_dir.resolve())
+            _run_method(m, pending, env, results, progress, houses_dir, max_steps, episode_timeout_s, out_dir)
+    finally:
+        progress.close()
+    return results
+
+
+def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], results: ResultsLog,
+                progress: tqdm, houses_dir: Path | None, max_steps: int, episode_timeout_s: float,
+                out_dir: Path) -> None:
+    stack = Stack.on_free_ports(f"eval-{re.sub(r'[^a-z0-9-]', '-', m.label)}", env=env,
+                                log_dir=out_dir / "logs" / m.label.replace("@", "-at-"))
+    with stack:
+        stack.ensure(m.services, timeout_s=120)
+        session = open_session([stack.router_endpoint], timeout_s=30)
+        oracle = None
+        try:
+            if m.name == ORACLE:
+                from shared.oracle import OracleScorer
+
+                oracle = OracleScorer(session, stack.robot_id)
+            for job in pending:
+                if oracle is not None:
+                    oracle.prepare(_world_of(job, houses_dir))
+                wall = time.monotonic()
+                _, result, status = run_episode(session, stack.robot_id, timeout_s=episode_timeout_s,
+                                                world=job.world, seed=job.seed, house=job.house,
+                                                episode_index=job.episode_index, max_steps=max_steps)
+                row = {"method": m.label, "job": job.key, "world": job.world, "house": result.house,
+                       "episode_id": result.episode_id, "episode_index": job.episode_index,
+                       "goal": result.goal_category, "success": result.success, "spl": result.spl,
+                       "soft_spl": result.soft_spl, "dtg_m": result.dtg_m, "steps": result.steps,
+                       "path_length_m": result.path_length_m, "geodesic_start_m": result.geodesic_start_m,
+                       "end_reason": result.end_reason, "llm_requests": status.get("llm_requests", 0),
+                       "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
+                       "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed,
+                       "cluster_threshold_m": m.cluster_threshold_m}
+                results.append(row)
+                progress.update(1)
+                progress.set_postfix_str(_running_success(results.rows))
+        finally:
+            if oracle is not None:
+                oracle.close()
+            session.close()
+
+
+def _world_of(job: EpisodeJob, houses_dir: Path | None):
+    from services.sim.catalog import load_world
+
+    return load_world(job.world, job.house, job.seed, houses_dir or Path("."))[1]
+
+
+def _running_success(rows: list[dict[str, Any]]) -> str:
+    by_method: dict[str, list[bool]] = {}
+    for row in rows:
+        by_method.setdefault(row["method"], []).append(bool(row["success"]))
+    return " ".join(f"{name} {100 * sum(v) / len(v):.0f}%" for name, v in by_method.items())

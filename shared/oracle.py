@@ -1,0 +1,84 @@
+"""The oracle upper bound of the benchmark: cluster scores read off the simulator's ground truth.
+
+Only `lfg eval --methods oracle` uses it; no method the robot runs may. A cluster is a good place
+to search (pos = 1, neg = 0) when its centre lies in a room that holds a goal instance, or within
+`radius_m` of one (the Gibson maps have no rooms); every other cluster gets pos = 0, neg = 1. It
+answers on the bus exactly as the LLM service does, so the planner cannot tell the difference.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from services.sim.world import NO_ROOM, World
+from shared.keys import Stream, key_expr
+from shared.messages import Clusters, ClusterScore, DecodeError, Scores, decode, encode
+
+ORACLE_RADIUS_M = 3.0
+
+
+def oracle_scores(world: World, goal: str, centers_xy: np.ndarray, radius_m: float = ORACLE_RADIUS_M) -> np.ndarray:
+    """pos per cluster centre [C]: 1 where the centre shares a room with, or lies near, a goal instance."""
+    centers = np.asarray(centers_xy, dtype=np.float64).reshape(-1, 2)
+    rows, cols = np.nonzero(world.category_mask(goal))
+    if rows.size == 0 or centers.size == 0:
+        return np.zeros(len(centers))
+    goal_x, goal_y = world.grid.cell_to_world(rows, cols)
+    gap = np.hypot(centers[:, None, 0] - goal_x[None, :], centers[:, None, 1] - goal_y[None, :]).min(axis=1)
+    near = gap <= radius_m
+    goal_rooms = set(np.unique(world.room_of_cell[rows, cols]).tolist()) - {NO_ROOM}
+    if goal_rooms:
+        r, c = world.grid.world_to_cell(centers[:, 0], centers[:, 1])
+        inside = (r >= 0) & (r < world.grid.rows) & (c >= 0) & (c < world.grid.cols)
+        rooms = np.full(len(centers), NO_ROOM)
+        rooms[inside] = world.room_of_cell[r[inside], c[inside]]
+        near |= np.isin(rooms, list(goal_rooms))
+    return near.astype(np.float64)
+
+
+class OracleScorer:
+    """Answers a robot's cluster sets from the truth of the world set by `prepare` (one episode at a time)."""
+
+    def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M) -> None:
+        self.session = session
+        self.robot = robot
+        self.radius_m = radius_m
+        self._world: World | None = None
+        self._lock = threading.Lock()
+        self._seq = 0
+        self.published = 0
+        self._publisher = session.declare_publisher(key_expr(robot, Stream.SCORES),
+                                                    congestion_control=Stream.SCORES.value.congestion_control)
+        self._sub = session.declare_subscriber(key_expr(robot, Stream.CLUSTERS), self._on_clusters)
+
+    def prepare(self, world: World) -> None:
+        with self._lock:
+            self._world = world
+
+    def _on_clusters(self, sample: zenoh.Sample) -> None:
+        try:
+            clusters = decode(sample.payload.to_bytes(), Clusters)
+        except DecodeError:
+            return
+        with self._lock:
+            world = self._world
+            if world is None or clusters.goal_category is None or not clusters.clusters:
+                return
+            centers = np.array([(c.center_x_m, c.center_y_m) for c in clusters.clusters])
+            pos = oracle_scores(world, clusters.goal_category, centers, self.radius_m)
+            self._seq += 1
+            scores = Scores(robot_id=self.robot, seq=self._seq, stamp_s=time.time(), episode_id=clusters.episode_id,
+                            frame_id=clusters.frame_id, goal_category=clusters.goal_category, variant="oracle",
+                            set_key=clusters.set_key(),
+                            scores=[ClusterScore(key=c.key, pos=float(p), neg=float(1.0 - p))
+                                    for c, p in zip(clusters.clusters, pos)])
+            self._publisher.put(encode(scores))
+            self.published += 1
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._publisher.undeclare()

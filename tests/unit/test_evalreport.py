@@ -1,0 +1,356 @@
+"""The `lfg eval` report (shared/evalreport.py): intervals, loading, summaries, paired gains, tables, files."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from shared.evalreport import (
+    EvalReportError,
+    Interval,
+    load_results,
+    markdown_summary,
+    mean_interval,
+    paired_differences,
+    plot_summary,
+    summarise,
+    write_report,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def make_row(method: str, house: str, episode: int, success: bool, *, seed: int = 0, token: str = "",
+             **overrides: object) -> dict:
+    row = {"method": method, "house": house, "episode_id": f"{house}-{episode}{token}", "success": success,
+           "spl": 0.5 if success else 0.0, "soft_spl": 0.6 if success else 0.2, "dtg_m": 0.3 if success else 4.0,
+           "steps": 120, "path_length_m": 9.0, "geodesic_start_m": 6.0, "llm_requests": 0, "llm_tokens": 0,
+           "llm_cache_hits": 0, "wall_s": 2.0, "seed": seed, "world": "procedural", "cluster_threshold_m": None}
+    row.update(overrides)
+    return row
+
+
+def write_jsonl(path: Path, lines: list[str]) -> Path:
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+# ------------------------------------------------------------------------------------------- intervals
+
+
+def test_wilson_interval_of_8_in_10():
+    interval = mean_interval([True] * 8 + [False] * 2, binary=True)
+    assert interval.mean == pytest.approx(0.8)
+    assert interval.low == pytest.approx(0.490, abs=1e-3)
+    assert interval.high == pytest.approx(0.943, abs=1e-3)
+
+
+def test_wilson_interval_stays_inside_unit_range_at_the_extremes():
+    all_failures = mean_interval([0] * 12, binary=True)
+    all_successes = mean_interval([1] * 12, binary=True)
+    assert all_failures.low == 0.0 and 0.0 < all_failures.high < 0.3
+    assert all_successes.high == 1.0 and 0.7 < all_successes.low < 1.0
+
+
+def test_binary_interval_rejects_non_binary_values():
+    with pytest.raises(ValueError) as error:
+        mean_interval([0.0, 0.5, 1.0], binary=True)
+    assert error.value.reason == "not_binary"
+
+
+def test_t_interval_matches_scipy():
+    sample = [3.2, 1.1, 4.8, 2.5, 0.4, 6.1, 2.2]
+    expected = stats.t.interval(0.95, len(sample) - 1, loc=np.mean(sample), scale=stats.sem(sample))
+    interval = mean_interval(sample)
+    assert interval.mean == pytest.approx(np.mean(sample))
+    assert (interval.low, interval.high) == pytest.approx(expected)
+
+
+def test_t_interval_is_clipped_to_unit_range_only_for_unit_values():
+    spl_like = [0.0, 0.0, 0.9, 0.95, 0.0]
+    unclipped = stats.t.interval(0.95, 4, loc=np.mean(spl_like), scale=stats.sem(spl_like))
+    assert unclipped[0] < 0  # the check below would be vacuous otherwise
+    clipped = mean_interval(spl_like)
+    assert clipped.low == 0.0
+    assert clipped.high == pytest.approx(unclipped[1])
+    assert mean_interval(spl_like, clip_to_unit=False).low == pytest.approx(unclipped[0])
+
+
+def test_single_value_has_a_degenerate_interval():
+    assert mean_interval([0.42]) == Interval(0.42, 0.42, 0.42)
+    assert mean_interval([True], binary=True) == Interval(1.0, 1.0, 1.0)
+
+
+def test_empty_values_raise():
+    with pytest.raises(ValueError) as error:
+        mean_interval([])
+    assert error.value.reason == "empty"
+    with pytest.raises(ValueError):
+        mean_interval([], binary=True)
+
+
+def test_non_finite_values_raise():
+    with pytest.raises(EvalReportError) as error:
+        mean_interval([1.0, math.nan])
+    assert error.value.reason == "not_finite"
+
+
+# --------------------------------------------------------------------------------------------- loading
+
+
+def test_load_results_ignores_a_truncated_last_line_and_blank_lines(tmp_path, caplog):
+    rows = [make_row("fbe", "h1", 0, True), make_row("lfg", "h1", 0, False)]
+    path = write_jsonl(tmp_path / "results.jsonl",
+                       [json.dumps(rows[0]), "", json.dumps(rows[1]), "   ", json.dumps(rows[0])[:40]])
+    with caplog.at_level(logging.WARNING, logger="shared.evalreport"):
+        loaded = load_results(path)
+    assert loaded == rows
+    assert any("malformed last line" in record.getMessage() for record in caplog.records)
+
+
+def test_load_results_raises_on_a_malformed_middle_line(tmp_path):
+    good = json.dumps(make_row("fbe", "h1", 0, True))
+    path = write_jsonl(tmp_path / "results.jsonl", [good, '{"method": "lfg", ', good])
+    with pytest.raises(ValueError, match="line 2") as error:
+        load_results(path)
+    assert error.value.reason == "malformed_line"
+
+
+def test_load_results_counts_lines_including_blank_ones(tmp_path):
+    good = json.dumps(make_row("fbe", "h1", 0, True))
+    path = write_jsonl(tmp_path / "results.jsonl", [good, "", "[1, 2]", good])
+    with pytest.raises(ValueError, match="line 3"):
+        load_results(path)
+
+
+# ------------------------------------------------------------------------------------------- summarise
+
+
+def test_summarise_means_order_and_houses():
+    rows = [
+        make_row("lfg", "h1", 0, True, llm_requests=4, llm_tokens=400, llm_cache_hits=1, wall_s=3.0),
+        make_row("fbe", "h1", 0, False, wall_s=1.0),
+        make_row("lfg", "h2", 0, True, llm_requests=6, llm_tokens=600, llm_cache_hits=3, wall_s=5.0),
+        make_row("fbe", "h2", 0, True, wall_s=2.0),
+        make_row("lfg", "h2", 1, False, llm_requests=2, llm_tokens=200, wall_s=4.0),
+        make_row("fbe", "h2", 1, False, wall_s=3.0),
+    ]
+    del rows[4]["llm_cache_hits"]  # older rows lack it
+    summary = summarise(rows)
+    assert list(summary) == ["lfg", "fbe"]
+    lfg, fbe = summary["lfg"], summary["fbe"]
+    assert lfg["episodes"] == 3 and fbe["episodes"] == 3
+    assert lfg["houses"] == 2 and fbe["houses"] == 2
+    assert lfg["success"]["mean"] == pytest.approx(2 / 3)
+    assert fbe["success"]["mean"] == pytest.approx(1 / 3)
+    assert lfg["spl"]["mean"] == pytest.approx(1 / 3)
+    assert lfg["soft_spl"]["mean"] == pytest.approx((0.6 + 0.6 + 0.2) / 3)
+    assert lfg["dtg_m"]["mean"] == pytest.approx((0.3 + 0.3 + 4.0) / 3)
+    assert lfg["llm_requests_per_episode"] == pytest.approx(4.0)
+    assert lfg["llm_tokens_per_episode"] == pytest.approx(400.0)
+    assert lfg["llm_cache_hits_per_episode"] == pytest.approx(4 / 3)
+    assert lfg["wall_s_per_episode"] == pytest.approx(4.0)
+    assert fbe["llm_requests_per_episode"] == 0.0
+    for figure in ("success", "spl", "soft_spl", "dtg_m"):
+        assert lfg[figure]["low"] <= lfg[figure]["mean"] <= lfg[figure]["high"]
+
+
+def test_summarise_dtg_interval_is_not_clipped_to_one():
+    rows = [make_row("fbe", "h1", i, False, dtg_m=d) for i, d in enumerate([0.1, 0.9, 0.95, 0.2])]
+    dtg = summarise(rows)["fbe"]["dtg_m"]
+    expected = stats.t.interval(0.95, 3, loc=np.mean([0.1, 0.9, 0.95, 0.2]), scale=stats.sem([0.1, 0.9, 0.95, 0.2]))
+    assert dtg["high"] == pytest.approx(expected[1])
+    assert dtg["high"] > 1.0
+    assert dtg["low"] >= 0.0
+
+
+def test_summarise_takes_the_sweep_threshold_from_the_rows_or_the_name():
+    rows = [make_row("lfg@3m", "h1", 0, True, cluster_threshold_m=3.0),
+            make_row("oracle@2m", "h1", 0, True), make_row("fbe", "h1", 0, True)]
+    summary = summarise(rows)
+    assert summary["lfg@3m"]["cluster_threshold_m"] == 3.0
+    assert summary["oracle@2m"]["cluster_threshold_m"] == 2.0
+    assert summary["fbe"]["cluster_threshold_m"] is None
+
+
+def test_summarise_names_a_missing_field():
+    row = make_row("fbe", "h1", 0, True)
+    del row["spl"]
+    with pytest.raises(ValueError, match="spl") as error:
+        summarise([row])
+    assert error.value.reason == "missing_field"
+
+
+# ------------------------------------------------------------------------------------ paired differences
+
+
+def test_paired_differences_strip_run_tokens_and_report_the_gain():
+    baseline_success = [True, False, False, True, False, True, False, False, True, False]
+    rows = [make_row("fbe", "h", i, s, token="~abc123") for i, s in enumerate(baseline_success)]
+    # lfg wins exactly one more episode (episode 1); everything else ties
+    rows += [make_row("lfg", "h", i, s or i == 1, token="~def456") for i, s in enumerate(baseline_success)]
+    paired = paired_differences(rows)
+    differences = [1.0] + [0.0] * 9
+    expected = stats.t.interval(0.95, 9, loc=0.1, scale=stats.sem(differences))
+    assert set(paired) == {"lfg"}
+    assert paired["lfg"].mean == pytest.approx(0.1)
+    assert (paired["lfg"].low, paired["lfg"].high) == pytest.approx(expected)
+    assert paired["lfg"].low < 0  # the paired interval is not clipped at 0
+
+
+def test_paired_differences_always_better_excludes_zero():
+    rows = [make_row("fbe", "h", i, i % 2 == 0, token="~aa") for i in range(8)]
+    rows += [make_row("greedy", "h", i, True, token="~bb") for i in range(8)]
+    interval = paired_differences(rows)["greedy"]
+    assert interval.mean == pytest.approx(0.5)
+    expected = stats.t.interval(0.95, 7, loc=0.5, scale=stats.sem([0.0, 1.0] * 4))
+    assert (interval.low, interval.high) == pytest.approx(expected)
+    assert interval.low > 0
+
+
+def test_paired_differences_match_on_house_episode_and_seed():
+    rows = [make_row("fbe", "h1", 0, False, seed=0), make_row("fbe", "h1", 1, False, seed=0),
+            make_row("fbe", "h2", 0, False, seed=0)]
+    # same ids without any run token; only h1-0 and h1-1 at seed 0 match
+    rows += [make_row("lfg", "h1", 0, True, seed=0, token="~0f0f"), make_row("lfg", "h1", 1, False, seed=0),
+             make_row("lfg", "h2", 0, True, seed=1)]
+    interval = paired_differences(rows)["lfg"]
+    assert interval.mean == pytest.approx(0.5)
+
+
+def test_paired_differences_leave_out_methods_with_too_few_matches():
+    rows = [make_row("fbe", "h", i, False, token="~01") for i in range(5)]
+    rows += [make_row("lfg", "h", i, True, token="~02") for i in range(5)]
+    rows += [make_row("no-cot", "h", 0, True, token="~03")]  # one shared episode only
+    rows += [make_row("ask", "other-house", i, True) for i in range(5)]  # none shared
+    assert set(paired_differences(rows)) == {"lfg"}
+    assert paired_differences(rows, baseline="missing") == {}
+
+
+def test_paired_differences_on_another_metric():
+    rows = [make_row("fbe", "h", i, False, spl=0.2) for i in range(3)]
+    rows += [make_row("lfg", "h", i, False, spl=s) for i, s in enumerate([0.3, 0.4, 0.5])]
+    interval = paired_differences(rows, metric="spl")["lfg"]
+    assert interval.mean == pytest.approx(0.2)
+
+
+# --------------------------------------------------------------------------------------------- markdown
+
+
+def _mixed_rows() -> list[dict]:
+    rows = []
+    for method in ("fbe", "greedy", "lfg", "no-cot", "lfg@3m", "lfg@2m", "my-variant"):
+        for i in range(10):
+            threshold = {"lfg@3m": 3.0, "lfg@2m": 2.0}.get(method)
+            wins = {"fbe": i < 4, "greedy": i < 5, "lfg": i < 9}.get(method, i < 6)
+            rows.append(make_row(method, f"h{i % 3}", i, wins, token="~c0ffee", cluster_threshold_m=threshold,
+                                 llm_requests=0 if method == "fbe" else 5, llm_tokens=0 if method == "fbe" else 800))
+    return rows
+
+
+def _line_of(markdown: str, section: str, method: str) -> str:
+    body = markdown.split(f"## {section}", 1)[1].split("\n## ", 1)[0]
+    return next(line for line in body.splitlines() if line.startswith(f"| {method} |"))
+
+
+def test_markdown_summary_tables_paper_figures_and_markers():
+    rows = _mixed_rows()
+    summary = summarise(rows)
+    paired = paired_differences(rows)
+    assert paired["lfg"].low > 0 and paired["greedy"].low < 0 < paired["greedy"].high
+    markdown = markdown_summary(summary, title="Eval run", paired=paired, world="procedural")
+    assert markdown.startswith("# Eval run")
+    assert "procedural" in markdown
+    assert "Δ success vs FBE" in markdown
+
+    fbe_line = _line_of(markdown, "Methods", "fbe")
+    lfg_line = _line_of(markdown, "Methods", "lfg")
+    greedy_line = _line_of(markdown, "Methods", "greedy")
+    assert "| 10 |" in fbe_line
+    assert "61.1 / 34.0" in fbe_line and "68.9 / 36.0" in lfg_line and "54.4 / 26.9" in greedy_line
+    assert _percent_text(summary["fbe"]["success"]) in fbe_line
+    assert re.search(r"\+50\.0 \[[0-9.]+, [0-9.]+\]\*", lfg_line)
+    assert "*" not in greedy_line
+    assert "+10.0 [" in greedy_line
+    assert "*" not in fbe_line
+
+    no_cot_line = _line_of(markdown, "Ablations", "no-cot")
+    assert "62.3" in no_cot_line
+    assert "68.9" in _line_of(markdown, "Ablations", "lfg")
+    assert _line_of(markdown, "Ablations", "my-variant")  # a method outside table 1 goes with the ablations
+
+    sweep = markdown.split("## Cluster threshold sweep", 1)[1]
+    assert sweep.index("| lfg@2m |") < sweep.index("| lfg@3m |")  # sorted by threshold
+    assert "| lfg@3m | 3 |" in sweep
+    assert "| lfg@3m |" not in markdown.split("## Cluster threshold sweep", 1)[0]
+
+
+def _percent_text(figure: dict[str, float]) -> str:
+    return f"{100 * figure['mean']:.1f} [{100 * figure['low']:.1f}, {100 * figure['high']:.1f}]"
+
+
+def test_markdown_figures_are_formatted_with_intervals():
+    rows = [make_row("fbe", "h", i, i < 8, dtg_m=1.0 + i / 10) for i in range(10)]
+    markdown = markdown_summary(summarise(rows), title="t")
+    line = _line_of(markdown, "Methods", "fbe")
+    assert "80.0 [49.0, 94.3]" in line  # Wilson, in percent
+    assert re.search(r"\| 1\.45 \[\d\.\d\d, \d\.\d\d\] \|", line)  # DTG in metres, two decimals
+
+
+def test_markdown_without_sweep_or_paired_has_neither():
+    rows = [make_row(m, "h", i, i < 3) for m in ("fbe", "lfg") for i in range(5)]
+    markdown = markdown_summary(summarise(rows), title="t")
+    assert "Cluster threshold sweep" not in markdown
+    assert "Δ success" not in markdown
+    assert "## Ablations" not in markdown  # lfg alone is not an ablation table
+    assert "*" not in markdown
+
+
+# ---------------------------------------------------------------------------------------- plot and files
+
+
+def test_plot_summary_writes_a_png(tmp_path):
+    summary = summarise(_mixed_rows())
+    out = plot_summary(summary, tmp_path / "nested" / "plots" / "summary.png", title="run")
+    assert out == tmp_path / "nested" / "plots" / "summary.png"
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    assert out.stat().st_size > 1000
+
+
+def test_plot_summary_refuses_an_empty_summary(tmp_path):
+    with pytest.raises(ValueError):
+        plot_summary({}, tmp_path / "x.png")
+
+
+def test_write_report_writes_files_that_round_trip(tmp_path):
+    results = tmp_path / "out" / "results.jsonl"
+    results.parent.mkdir()
+    rows = _mixed_rows()
+    write_jsonl(results, [json.dumps(r) for r in rows] + ['{"method": "fbe", "hou'])
+    report_dir = tmp_path / "report"
+    report = write_report(results, report_dir, title="Round trip")
+
+    for name in ("summary.json", "summary.md", "summary.png"):
+        assert (report_dir / name).stat().st_size > 0
+    assert json.loads((report_dir / "summary.json").read_text()) == report
+    assert report["episodes"] == len(rows)
+    assert list(report["methods"]) == list(dict.fromkeys(r["method"] for r in rows))
+    assert set(report["paired_vs_fbe"]) == set(report["methods"]) - {"fbe"}
+    assert report["paired_vs_fbe"]["lfg"]["mean"] == pytest.approx(0.5)
+    markdown = (report_dir / "summary.md").read_text()
+    assert markdown.startswith("# Round trip") and "Δ success vs FBE" in markdown
+    assert (report_dir / "summary.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_write_report_refuses_empty_results(tmp_path):
+    results = write_jsonl(tmp_path / "results.jsonl", [""])
+    with pytest.raises(ValueError) as error:
+        write_report(results, tmp_path / "report", title="none")
+    assert error.value.reason == "empty"
