@@ -188,9 +188,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
     except EvalError as exc:
         raise SystemExit(f"lfg eval: {exc}") from None
-    if args.topology != "processes":
-        raise SystemExit("lfg eval: --topology inproc is not built yet; use processes")
-    run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps)
+    run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps,
+             topology=args.topology)
     report = write_report(out / "results.jsonl", out, title=f"LFG-Nav eval: {args.world}, {len(jobs)} episodes")
     print(json.dumps({"out": str(out), "episodes": report["episodes"],
                       "success": {m: round(s["success"]["mean"], 4) for m, s in report["methods"].items()},

@@ -113,7 +113,13 @@ class ResultsLog:
         self.done: set[tuple[str, str]] = set()
         self.rows: list[dict[str, Any]] = []
         if path.is_file():
-            for number, line in enumerate(path.read_text().splitlines(), start=1):
+            text = path.read_text()
+            if text and not text.endswith("\n"):
+                # a crash in the middle of a write: drop the torn line, that episode runs again
+                log.warning("dropping a torn last line of results", extra={"path": str(path)})
+                text = text[:text.rfind("\n") + 1]
+                path.write_text(text)
+            for number, line in enumerate(text.splitlines(), start=1):
                 try:
                     row = json.loads(line)
                 except json.JSONDecodeError:
@@ -140,7 +146,7 @@ def _iter_pending(methods: list[EvalMethod], jobs: list[EpisodeJob], results: Re
 
 def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *, houses_dir: Path | None = None,
              scores_wait_s: float = 10.0, max_steps: int = 500, extra_env: dict[str, str] | None = None,
-             episode_timeout_s: float = 3600.0) -> ResultsLog:
+             episode_timeout_s: float = 3600.0, topology: str = "processes") -> ResultsLog:
     """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method."""
     results = ResultsLog(out_dir / "results.jsonl")
     total = len(methods) * len(jobs)
@@ -153,7 +159,8 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
                    **m.env()}
             if houses_dir is not None and jobs[0].world == "gibson":
                 env["LFG_SIM_GIBSON_DIR"] = str(houses_dir.resolve())
-            _run_method(m, pending, env, results, progress, houses_dir, max_steps, episode_timeout_s, out_dir)
+            _run_method(m, pending, env, results, progress, houses_dir, max_steps, episode_timeout_s, out_dir,
+                        topology)
     finally:
         progress.close()
     return results
@@ -161,9 +168,14 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
 
 def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], results: ResultsLog,
                 progress: tqdm, houses_dir: Path | None, max_steps: int, episode_timeout_s: float,
-                out_dir: Path) -> None:
-    stack = Stack.on_free_ports(f"eval-{re.sub(r'[^a-z0-9-]', '-', m.label)}", env=env,
-                                log_dir=out_dir / "logs" / m.label.replace("@", "-at-"))
+                out_dir: Path, topology: str) -> None:
+    robot = f"eval-{re.sub(r'[^a-z0-9-]', '-', m.label)}"
+    if topology == "inproc":
+        from shared.inproc import InprocStack
+
+        stack = InprocStack(robot, env)
+    else:
+        stack = Stack.on_free_ports(robot, env=env, log_dir=out_dir / "logs" / m.label.replace("@", "-at-"))
     with stack:
         stack.ensure(m.services, timeout_s=120)
         session = open_session([stack.router_endpoint], timeout_s=30)
@@ -187,7 +199,7 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                        "path_length_m": result.path_length_m, "geodesic_start_m": result.geodesic_start_m,
                        "end_reason": result.end_reason, "llm_requests": status.get("llm_requests", 0),
                        "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
-                       "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed,
+                       "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed, "topology": topology,
                        "cluster_threshold_m": m.cluster_threshold_m}
                 results.append(row)
                 progress.update(1)

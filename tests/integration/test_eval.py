@@ -1,0 +1,42 @@
+"""`lfg eval` end to end: both topologies give identical episodes, and a rerun resumes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from shared.evaluate import ResultsLog, episode_jobs, parse_methods, run_eval
+from shared.evalreport import write_report
+
+pytestmark = pytest.mark.integration
+
+FIELDS = ("method", "job", "house", "goal", "success", "spl", "soft_spl", "dtg_m", "steps", "path_length_m")
+
+
+def _rows(path) -> dict:
+    return {(r["method"], r["job"]): tuple(r[f] for f in FIELDS) for r in map(json.loads, path.open())}
+
+
+def test_inproc_and_processes_topologies_give_identical_episodes_and_a_rerun_skips_what_is_done(tmp_path):
+    # random scores go through the LLM service and the planner's scores wait, so the comparison covers them
+    methods = parse_methods("fbe,random")
+    jobs = episode_jobs("procedural", 2, seed=7, houses_dir=None)
+    for topology in ("processes", "inproc"):
+        run_eval(methods, jobs, tmp_path / topology, scores_wait_s=10, max_steps=120, topology=topology)
+    processes, inproc = _rows(tmp_path / "processes" / "results.jsonl"), _rows(tmp_path / "inproc" / "results.jsonl")
+    assert len(processes) == 4 and processes == inproc
+
+    log = tmp_path / "inproc" / "results.jsonl"
+    lines = log.read_text().splitlines()
+    log.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:20])  # a crash in the middle of the last line
+    assert len(ResultsLog(log).rows) == 3
+    run_eval(methods, jobs, tmp_path / "inproc", scores_wait_s=10, max_steps=120, topology="inproc")
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{") and line.endswith("}")]
+    assert len(rows) == 4 and _rows(tmp_path / "processes" / "results.jsonl") == {
+        (r["method"], r["job"]): tuple(r[f] for f in FIELDS) for r in rows}
+
+    report = write_report(tmp_path / "processes" / "results.jsonl", tmp_path / "processes", title="test")
+    assert report["episodes"] == 4 and set(report["methods"]) == {"fbe", "random"}
+    for name in ("summary.json", "summary.md", "summary.png"):
+        assert (tmp_path / "processes" / name).stat().st_size > 0
