@@ -13,7 +13,7 @@ METHOD ?= lfg
 # lockstep: how long a step may wait for the scores of new clusters; 0 = never (the LLM runs behind)
 SCORES_WAIT_S ?= 0
 
-.PHONY: setup demo test test-slow bench bench-llm up router sim perception mapping llm planner compose-check clean
+.PHONY: setup demo test test-slow bench bench-llm bench-eval eval eval-gibson up router sim perception mapping llm planner compose-check clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -39,6 +39,23 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m shared.cli bench --episodes 3 --frame-size 160x120
+
+EPISODES ?= 100
+# lfg and its ablations with the embedded model cost about 50 s per new cluster set: add them with care
+EVAL_METHODS ?= fbe,oracle,random
+
+eval: $(STAMP)
+	$(PY) -m shared.cli eval --methods $(EVAL_METHODS) --world procedural --episodes $(EPISODES) \
+		--out runs/eval/procedural --topology inproc
+
+eval-gibson: $(STAMP)
+	$(PY) -m shared.cli eval --methods $(EVAL_METHODS) --world gibson --houses ../shared/data/gibson-semmap \
+		--episodes $(EPISODES) --out runs/eval/gibson --topology inproc
+
+# episodes per minute of FBE with each topology (the report's wall_s column)
+bench-eval: $(STAMP)
+	$(PY) -m shared.cli eval --methods fbe --episodes 20 --out runs/bench/eval-inproc --topology inproc
+	$(PY) -m shared.cli eval --methods fbe --episodes 20 --out runs/bench/eval-processes --topology processes
 
 bench-llm: $(STAMP)
 	$(PY) -m shared.cli bench-llm latency --episodes 5 --delays-s 0,3

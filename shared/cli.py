@@ -189,7 +189,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     except EvalError as exc:
         raise SystemExit(f"lfg eval: {exc}") from None
     run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps,
-             topology=args.topology)
+             topology=args.topology, plot_episodes=args.plot_episodes)
     report = write_report(out / "results.jsonl", out, title=f"LFG-Nav eval: {args.world}, {len(jobs)} episodes")
     print(json.dumps({"out": str(out), "episodes": report["episodes"],
                       "success": {m: round(s["success"]["mean"], 4) for m, s in report["methods"].items()},
@@ -261,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scores-wait-s", type=float, default=10.0,
                    help="lockstep: how long a step may wait for the scores of a new cluster set")
     p.add_argument("--max-steps", type=int, default=500)
+    p.add_argument("--plot-episodes", type=int, default=3,
+                   help="draw the map, subgoals and path of the first N episodes of each method (OUT/trajectories)")
     p.set_defaults(fn=_cmd_eval)
 
     p = sub.add_parser("bench-llm", help="LLM benchmarks: planner latency vs LLM delay; cost per variant")

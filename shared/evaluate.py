@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from shared.bus import open_session
 from shared.config import METHODS, method
-from shared.episode_client import run_episode
+from shared.episode_client import EpisodeRecorder, run_episode
 from shared.stack import ALL_SERVICES, ROBOT_SERVICES, Stack
 
 log = logging.getLogger(__name__)
@@ -146,7 +146,7 @@ def _iter_pending(methods: list[EvalMethod], jobs: list[EpisodeJob], results: Re
 
 def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *, houses_dir: Path | None = None,
              scores_wait_s: float = 10.0, max_steps: int = 500, extra_env: dict[str, str] | None = None,
-             episode_timeout_s: float = 3600.0, topology: str = "processes") -> ResultsLog:
+             episode_timeout_s: float = 3600.0, topology: str = "processes", plot_episodes: int = 3) -> ResultsLog:
     """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method."""
     results = ResultsLog(out_dir / "results.jsonl")
     total = len(methods) * len(jobs)
@@ -160,7 +160,7 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
             if houses_dir is not None and jobs[0].world == "gibson":
                 env["LFG_SIM_GIBSON_DIR"] = str(houses_dir.resolve())
             _run_method(m, pending, env, results, progress, houses_dir, max_steps, episode_timeout_s, out_dir,
-                        topology)
+                        topology, plot_jobs={j.key for j in jobs[:plot_episodes]})
     finally:
         progress.close()
     return results
@@ -168,7 +168,7 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
 
 def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], results: ResultsLog,
                 progress: tqdm, houses_dir: Path | None, max_steps: int, episode_timeout_s: float,
-                out_dir: Path, topology: str) -> None:
+                out_dir: Path, topology: str, plot_jobs: set[str]) -> None:
     robot = f"eval-{re.sub(r'[^a-z0-9-]', '-', m.label)}"
     if topology == "inproc":
         from shared.inproc import InprocStack
@@ -188,10 +188,18 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
             for job in pending:
                 if oracle is not None:
                     oracle.prepare(_world_of(job, houses_dir))
+                recorder = EpisodeRecorder(session, stack.robot_id) if job.key in plot_jobs else None
                 wall = time.monotonic()
                 _, result, status = run_episode(session, stack.robot_id, timeout_s=episode_timeout_s,
                                                 world=job.world, seed=job.seed, house=job.house,
                                                 episode_index=job.episode_index, max_steps=max_steps)
+                if recorder is not None:
+                    time.sleep(0.2)  # the last map message may trail the result
+                    recorder.close()
+                    name = re.sub(r"[^A-Za-z0-9_.-]", "_", f"{m.label}-{result.house}-{job.episode_index}-s{job.seed}")
+                    recorder.draw(out_dir / "trajectories" / f"{name}.png",
+                                  title=f"{m.label} {result.house} goal={result.goal_category} "
+                                        f"success={result.success} spl={result.spl:.2f}")
                 row = {"method": m.label, "job": job.key, "world": job.world, "house": result.house,
                        "episode_id": result.episode_id, "episode_index": job.episode_index,
                        "goal": result.goal_category, "success": result.success, "spl": result.spl,

@@ -1,0 +1,41 @@
+"""Method and episode lists of `lfg eval` (shared/evaluate.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from shared.evaluate import EvalError, episode_jobs, parse_methods
+
+
+def test_methods_parse_with_thresholds_and_unknown_ones_are_refused():
+    methods = parse_methods("fbe, lfg@3m,oracle@2.5m,random", cluster_threshold_m=6.0)
+    assert [(m.label, m.name, m.cluster_threshold_m) for m in methods] == [
+        ("fbe", "fbe", 6.0), ("lfg@3m", "lfg", 3.0), ("oracle@2.5m", "oracle", 2.5), ("random", "random", 6.0)]
+    assert methods[1].env()["LFG_MAPPING_CLUSTER_THRESHOLD_M"] == "3.0"
+    assert methods[1].env()["LFG_LLM_VARIANT"] == "lfg" and "llm" in methods[1].services
+    assert "llm" not in methods[2].services and methods[2].env()["LFG_PLANNER_POLICY"] == "lfg"
+    with pytest.raises(EvalError, match="unknown method"):
+        parse_methods("fbe,gpt5")
+    with pytest.raises(EvalError, match="no methods"):
+        parse_methods(" , ")
+
+
+def test_episodes_are_spread_over_houses_in_a_stable_order(tmp_path):
+    for name in ("Cantwell", "Adrian", "Bolton"):
+        (tmp_path / f"{name}.npz").write_bytes(b"")
+    jobs = episode_jobs("gibson", 7, seed=2, houses_dir=tmp_path)
+    assert [(j.house, j.episode_index) for j in jobs] == [
+        ("Adrian", 0), ("Bolton", 0), ("Cantwell", 0), ("Adrian", 1), ("Bolton", 1), ("Cantwell", 1), ("Adrian", 2)]
+    assert len({j.key for j in jobs}) == 7
+    generated = episode_jobs("procedural", 3, seed=5, houses_dir=None)
+    assert [j.seed for j in generated] == [5, 6, 7]
+
+
+def test_house_files_skip_their_episode_files_and_an_empty_folder_is_an_error(tmp_path):
+    (tmp_path / "a.json").write_text("{}")
+    (tmp_path / "a.episodes.json").write_text("[]")
+    assert [j.house.endswith("a.json") for j in episode_jobs("file", 2, 0, tmp_path)] == [True, True]
+    with pytest.raises(EvalError, match="needs --houses"):
+        episode_jobs("gibson", 1, 0, tmp_path / "missing")
+    with pytest.raises(EvalError, match=r"no \*.npz"):
+        episode_jobs("gibson", 1, 0, tmp_path)
