@@ -8,12 +8,14 @@ floor the renderer draws; everything else that is not an object is wall or clutt
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from services.sim.house import EpisodeSpec
 from services.sim.world import AGENT_RADIUS_M, FLOOR_ID, WALL_ID, World, WorldObject, make_world
 from shared.geometry import GridSpec
 
@@ -131,3 +133,44 @@ def load_gibson_world(path: str | Path, agent_radius_m: float = AGENT_RADIUS_M,
     instances = {k: obj for k, obj in instances.items() if k in present}
     return make_world(path.stem, grid, surface, instances, navigable=navigable & (surface == FLOOR_ID),
                       agent_radius_m=agent_radius_m)
+
+
+def gibson_map_frame(path: str | Path) -> tuple[tuple[float, float], float]:
+    """(origin_cm, cell_cm) of a Gibson map: what Habitat positions need to land on its grid."""
+    with np.load(path, allow_pickle=False) as data:
+        if "origin_cm" not in data.files:
+            raise GibsonMapError(f"{path}: no 'origin_cm', so Habitat episodes cannot be placed on it")
+        origin = np.asarray(data["origin_cm"], dtype=np.float64).reshape(-1)
+        cell_cm = float(data["cell_cm"]) if "cell_cm" in data.files else GIBSON_CELL_CM
+    if origin.size != 2:
+        raise GibsonMapError(f"{path}: origin_cm must have 2 values, got {origin.size}")
+    return (float(origin[0]), float(origin[1])), cell_cm
+
+
+def load_habitat_episodes(path: str | Path, origin_cm: tuple[float, float], cell_cm: float = GIBSON_CELL_CM
+                          ) -> list[EpisodeSpec]:
+    """`<Scene>.episodes.json`: a JSON list of Habitat ObjectNav episodes (episode_id, start_position
+    [x, y, z] in metres, start_rotation [w, x, y, z], object_category), placed on the map's grid."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise GibsonMapError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(raw, list):
+        raise GibsonMapError(f"{path}: expected a JSON list of episodes, got {type(raw).__name__}")
+    episodes = []
+    for i, item in enumerate(raw):
+        try:
+            position = [float(v) for v in item["start_position"]]
+            rotation = [float(v) for v in item["start_rotation"]]
+            if len(position) != 3 or len(rotation) != 4 or not all(map(math.isfinite, position + rotation)):
+                raise ValueError("start_position needs 3 and start_rotation 4 finite numbers")
+            category = str(item["object_category"])
+            if category not in _GIBSON_CATEGORIES[:6]:
+                raise ValueError(f"object_category {category!r} is not an ObjectNav goal category")
+            x_m, y_m = habitat_to_world(position, origin_cm, cell_cm)
+            episodes.append(EpisodeSpec(episode_id=str(item["episode_id"]), start=(x_m, y_m),
+                                        heading_rad=habitat_rotation_to_yaw(rotation), object_category=category))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise GibsonMapError(f"{path}: episode {i}: {exc}") from None
+    return episodes

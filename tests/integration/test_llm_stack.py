@@ -21,26 +21,12 @@ from shared.keys import Stream, key_expr
 from shared.messages import ClusterInfo, Clusters, Scores, decode, encode
 from shared.scripted_llm import Script, ScriptedLLMServer
 from shared.stack import ALL_SERVICES, Stack
+from tests.integration.probes import metric, state
 
 pytestmark = pytest.mark.integration
 
 SEED = 4
 MAX_STEPS = 60
-
-
-def _metric(stack: Stack, service: str, name: str, **labels: str) -> float:
-    text = httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/metrics", timeout=5).text
-    total = 0.0
-    for line in text.splitlines():
-        if line.startswith("#") or not line.startswith(name):
-            continue
-        if all(f'{k}="{v}"' in line for k, v in labels.items()):
-            total += float(line.rsplit(" ", 1)[1])
-    return total
-
-
-def _state(stack: Stack, service: str) -> dict:
-    return httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/state", timeout=5).json()
 
 
 class ScoresRecorder:
@@ -106,7 +92,7 @@ def test_scores_from_the_model_reach_the_planner_keyed_by_cluster_content(llm_st
     # spent by the llm service on this episode >= behind the scores the planner received; 6 per set
     assert status["llm_requests"] >= status["llm_requests_used"] > 0 and status["llm_tokens"] > 0
     assert status["llm_requests_used"] == 6 * len([s for s in recorder.scores if s.episode_id == result.episode_id])
-    assert _state(llm_stack, "planner")["scored_clusters"] > 0
+    assert state(llm_stack, "planner")["scored_clusters"] > 0
 
 
 def _nonsense_replies() -> Script:
@@ -137,7 +123,7 @@ def test_llm_fault_leaves_clusters_unscored_and_the_robot_explores_like_fbe(faul
                                                                             scripted, stack, session):
     make_script, counter, labels = FAULTS[fault]
     scripted.script = make_script()
-    before = _metric(llm_stack, "llm", counter, **labels)
+    before = metric(llm_stack, "llm", counter, **labels)
     recorder = ScoresRecorder(llm_session, llm_stack.robot_id)
     try:
         _, result, status = run_episode(llm_session, llm_stack.robot_id, timeout_s=300, world="procedural",
@@ -146,7 +132,7 @@ def test_llm_fault_leaves_clusters_unscored_and_the_robot_explores_like_fbe(faul
     finally:
         recorder.close()
     assert result.end_reason in ("stop", "max_steps")
-    assert _metric(llm_stack, "llm", counter, **labels) > before
+    assert metric(llm_stack, "llm", counter, **labels) > before
     assert all(not s.scores for s in recorder.scores if s.episode_id == result.episode_id)
     assert any(s.unscored for s in recorder.scores) or fault == "slow"
     assert httpx.get(f"http://127.0.0.1:{llm_stack.http_ports['llm']}/healthz", timeout=5).status_code == 200
@@ -193,7 +179,7 @@ def test_lfg_episode_with_the_embedded_llama_cpp_model_runs_to_the_end(tmp_path)
         try:
             _, result, status = run_episode(session, stack.robot_id, timeout_s=600, world="procedural", seed=SEED,
                                             max_steps=MAX_STEPS)
-            llm = _state(stack, "llm")
+            llm = state(stack, "llm")
         finally:
             session.close()
     assert result.end_reason in ("stop", "max_steps") and result.steps > 0
@@ -220,8 +206,8 @@ def test_stale_cluster_sets_are_cancelled_or_superseded_and_never_answered(llm_s
     disjoint = _cluster_set(robot, "q-1", 2, ("oven",))              # shares nothing: `first` is dropped
     overlapping = _cluster_set(robot, "q-1", 3, ("oven",), ("tv",))  # waits for `disjoint`
     newest = _cluster_set(robot, "q-1", 4, ("oven",), ("tv", "couch"))  # replaces `overlapping` in the queue
-    cancelled_before = _metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="cancelled_disjoint")
-    superseded_before = _metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="superseded")
+    cancelled_before = metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="cancelled_disjoint")
+    superseded_before = metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="superseded")
     try:
         for message in (first, disjoint, overlapping, newest):
             llm_session.put(key, encode(message))
@@ -233,5 +219,5 @@ def test_stale_cluster_sets_are_cancelled_or_superseded_and_never_answered(llm_s
     finally:
         sub.undeclare()
     assert [s.set_key for s in got] == [disjoint.set_key(), newest.set_key()]
-    assert _metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="cancelled_disjoint") == cancelled_before + 1
-    assert _metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="superseded") == superseded_before + 1
+    assert metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="cancelled_disjoint") == cancelled_before + 1
+    assert metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="superseded") == superseded_before + 1

@@ -16,17 +16,12 @@ from services.sim.house import save_house
 from shared.episode_client import run_episode
 from shared.keys import Stream, key_expr, stream_of
 from shared.stack import ALL_SERVICES
+from tests.integration.probes import metric
 
 pytestmark = pytest.mark.integration
 
 ROBOT = "it1"
 MAX_STEPS = 200
-
-
-def _metric(stack, service: str, name: str) -> float:
-    text = httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/metrics", timeout=5).text
-    return sum(float(line.rsplit(" ", 1)[1]) for line in text.splitlines()
-               if line.startswith(name) and not line.startswith("#"))
 
 
 class FlowCounter:
@@ -122,7 +117,7 @@ INPUTS = [Stream.FRAME, Stream.TASK, Stream.DETECTIONS, Stream.MAP_GRID, Stream.
 
 
 def test_malformed_messages_on_every_input_topic_do_not_stop_an_episode(stack, session):
-    rejected_before = {s: _metric(stack, s, "lfg_messages_rejected_total") for s in stack.http_ports}
+    rejected_before = {s: metric(stack, s, "lfg_messages_rejected_total") for s in stack.http_ports}
     stop = threading.Event()
 
     def flood() -> None:
@@ -142,7 +137,7 @@ def test_malformed_messages_on_every_input_topic_do_not_stop_an_episode(stack, s
         flooder.join(timeout=10)
     assert result.end_reason in ("stop", "max_steps") and result.steps > 0
     for service in stack.http_ports:
-        assert _metric(stack, service, "lfg_messages_rejected_total") > rejected_before[service], service
+        assert metric(stack, service, "lfg_messages_rejected_total") > rejected_before[service], service
         assert httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/healthz", timeout=5).status_code == 200
 
 

@@ -131,3 +131,25 @@ def test_habitat_left_turn_is_a_counter_clockwise_yaw_change():
     before = habitat_rotation_to_yaw(heading_quaternion(math.radians(10.0)))
     after = habitat_rotation_to_yaw(heading_quaternion(math.radians(40.0)))
     assert math.degrees(math.remainder(after - before, 2 * math.pi)) == pytest.approx(30.0)
+
+
+def test_habitat_episodes_beside_a_map_are_placed_on_its_grid(tmp_path):
+    import json
+
+    from services.sim.catalog import WorldRequestError, load_world
+
+    write_sem_map(tmp_path / "Synthville.npz", synthetic_sem_map(), origin_cm=(-100.0, -200.0))
+    episode = {"episode_id": "7", "start_position": [0.5, 0.1, 1.0], "object_category": "bed",
+               "start_rotation": list(heading_quaternion(math.radians(90.0)))}
+    (tmp_path / "Synthville.episodes.json").write_text(json.dumps([episode]))
+    name, _, episodes = load_world("gibson", "Synthville", 0, tmp_path)
+    assert name == "Synthville" and len(episodes) == 1
+    spec = episodes[0]
+    # row = (50 + 200) / 5 = 50, col = (100 + 100) / 5 = 40
+    assert spec.start == pytest.approx((40 * 0.05, 50 * 0.05))
+    assert math.cos(spec.heading_rad - math.radians(-90.0)) == pytest.approx(1.0)
+    assert spec.episode_id == "7" and spec.object_category == "bed"
+
+    (tmp_path / "Synthville.episodes.json").write_text(json.dumps([{**episode, "object_category": "clock"}]))
+    with pytest.raises(WorldRequestError, match="episode 0: .*not an ObjectNav goal"):
+        load_world("gibson", "Synthville", 0, tmp_path)
