@@ -37,7 +37,7 @@ PAPER_HM3D: dict[str, dict[str, float]] = {
     "ask": {"success": 62.4},
 }
 
-TABLE1_METHODS: tuple[str, ...] = ("fbe", "greedy", "lfg", "embedding", "hybrid", "oracle")
+TABLE1_METHODS: tuple[str, ...] = ("fbe", "greedy", "lfg", "embedding", "hybrid", "oracle", "oracle-positive")
 ABLATION_METHODS: tuple[str, ...] = ("only-positive", "no-cot", "ask", "random", "logprobs")
 
 _Z95 = float(stats.norm.ppf(0.975))

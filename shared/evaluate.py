@@ -28,6 +28,7 @@ from shared.stack import ALL_SERVICES, ROBOT_SERVICES, Stack
 log = logging.getLogger(__name__)
 
 ORACLE = "oracle"
+ORACLES = (ORACLE, "oracle-positive")  # scores from the ground truth, published by the benchmark itself
 _THRESHOLD = re.compile(r"^(?P<name>[a-z-]+)@(?P<metres>\d+(\.\d+)?)m$")
 
 
@@ -45,10 +46,10 @@ class EvalMethod:
 
     @property
     def services(self) -> tuple[str, ...]:
-        return ROBOT_SERVICES if self.name in ("fbe", ORACLE) else ALL_SERVICES
+        return ROBOT_SERVICES if self.name == "fbe" or self.name in ORACLES else ALL_SERVICES
 
     def env(self) -> dict[str, str]:
-        if self.name == ORACLE:
+        if self.name in ORACLES:
             env = {"LFG_PLANNER_POLICY": "lfg"}
         else:
             chosen = method(self.name)
@@ -67,8 +68,8 @@ def parse_methods(spec: str, cluster_threshold_m: float | None = None) -> list[E
             continue
         match = _THRESHOLD.match(label)
         name, threshold = (match["name"], float(match["metres"])) if match else (label, cluster_threshold_m)
-        if name != ORACLE and name not in METHODS:
-            raise EvalError(f"unknown method {name!r}; known: {', '.join([*METHODS, ORACLE])}")
+        if name not in ORACLES and name not in METHODS:
+            raise EvalError(f"unknown method {name!r}; known: {', '.join([*METHODS, *ORACLES])}")
         methods.append(EvalMethod(label, name, threshold))
     if not methods:
         raise EvalError("no methods given")
@@ -181,10 +182,10 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
         session = open_session([stack.router_endpoint], timeout_s=30)
         oracle = None
         try:
-            if m.name == ORACLE:
+            if m.name in ORACLES:
                 from shared.oracle import OracleScorer
 
-                oracle = OracleScorer(session, stack.robot_id)
+                oracle = OracleScorer(session, stack.robot_id, negatives=m.name == ORACLE)
             for job in pending:
                 if oracle is not None:
                     oracle.prepare(_world_of(job, houses_dir))

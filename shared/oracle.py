@@ -2,7 +2,8 @@
 
 Only `lfg eval --methods oracle` uses it; no method the robot runs may. A cluster is a good place
 to search (pos = 1, neg = 0) when its centre lies in a room that holds a goal instance, or within
-`radius_m` of one (the Gibson maps have no rooms); every other cluster gets pos = 0, neg = 1. It
+`radius_m` of one (the Gibson maps have no rooms); every other cluster gets pos = 0, neg = 1
+(`oracle`) or neg = 0 (`oracle-positive`, which never steers the robot away from a place). It
 answers on the bus exactly as the LLM service does, so the planner cannot tell the difference.
 """
 
@@ -43,8 +44,10 @@ def oracle_scores(world: World, goal: str, centers_xy: np.ndarray, radius_m: flo
 class OracleScorer:
     """Answers a robot's cluster sets from the truth of the world set by `prepare` (one episode at a time)."""
 
-    def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M) -> None:
+    def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M,
+                 negatives: bool = True) -> None:
         self.session = session
+        self.negatives = negatives
         self.robot = robot
         self.radius_m = radius_m
         self._world: World | None = None
@@ -74,7 +77,7 @@ class OracleScorer:
             scores = Scores(robot_id=self.robot, seq=self._seq, stamp_s=time.time(), episode_id=clusters.episode_id,
                             frame_id=clusters.frame_id, goal_category=clusters.goal_category, variant="oracle",
                             set_key=clusters.set_key(),
-                            scores=[ClusterScore(key=c.key, pos=float(p), neg=float(1.0 - p))
+                            scores=[ClusterScore(key=c.key, pos=float(p), neg=float(1.0 - p) if self.negatives else 0.0)
                                     for c, p in zip(clusters.clusters, pos)])
             self._publisher.put(encode(scores))
             self.published += 1
