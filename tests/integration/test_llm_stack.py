@@ -39,6 +39,18 @@ class ScoresRecorder:
         self._sub.undeclare()
 
 
+def _episode_recording_scores(session, robot: str):
+    """Run the standard test episode; returns its result, its status and the scores published meanwhile."""
+    recorder = ScoresRecorder(session, robot)
+    try:
+        _, result, status = run_episode(session, robot, timeout_s=300, world="procedural", seed=SEED,
+                                        max_steps=MAX_STEPS)
+        time.sleep(0.3)  # scores may trail the result
+    finally:
+        recorder.close()
+    return result, status, recorder.scores
+
+
 @pytest.fixture(scope="module")
 def scripted() -> ScriptedLLMServer:
     with ScriptedLLMServer() as server:
@@ -72,16 +84,12 @@ def test_scores_from_the_model_reach_the_planner_keyed_by_cluster_content(llm_st
     sub = llm_session.declare_subscriber(
         key_expr(llm_stack.robot_id, Stream.CLUSTERS),
         lambda s: clusters_seen.update(c.key for c in decode(s.payload.to_bytes(), Clusters).clusters))
-    recorder = ScoresRecorder(llm_session, llm_stack.robot_id)
     try:
-        _, result, status = run_episode(llm_session, llm_stack.robot_id, timeout_s=300, world="procedural",
-                                        seed=SEED, max_steps=MAX_STEPS)
-        time.sleep(0.3)
+        result, status, published = _episode_recording_scores(llm_session, llm_stack.robot_id)
     finally:
-        recorder.close()
         sub.undeclare()
     assert result.steps > 0
-    scored = [s for s in recorder.scores if s.scores]
+    scored = [s for s in published if s.scores]
     assert scored, "no scores were published"
     for message in scored:
         assert message.variant == "lfg" and message.goal_category == result.goal_category
@@ -91,7 +99,7 @@ def test_scores_from_the_model_reach_the_planner_keyed_by_cluster_content(llm_st
         assert message.reasonings and message.llm_requests == 6
     # spent by the llm service on this episode >= behind the scores the planner received; 6 per set
     assert status["llm_requests"] >= status["llm_requests_used"] > 0 and status["llm_tokens"] > 0
-    assert status["llm_requests_used"] == 6 * len([s for s in recorder.scores if s.episode_id == result.episode_id])
+    assert status["llm_requests_used"] == 6 * len([s for s in published if s.episode_id == result.episode_id])
     assert state(llm_stack, "planner")["scored_clusters"] > 0
 
 
@@ -124,17 +132,11 @@ def test_llm_fault_leaves_clusters_unscored_and_the_robot_explores_like_fbe(faul
     make_script, counter, labels = FAULTS[fault]
     scripted.script = make_script()
     before = metric(llm_stack, "llm", counter, **labels)
-    recorder = ScoresRecorder(llm_session, llm_stack.robot_id)
-    try:
-        _, result, status = run_episode(llm_session, llm_stack.robot_id, timeout_s=300, world="procedural",
-                                        seed=SEED, max_steps=MAX_STEPS)
-        time.sleep(0.3)
-    finally:
-        recorder.close()
+    result, _, published = _episode_recording_scores(llm_session, llm_stack.robot_id)
     assert result.end_reason in ("stop", "max_steps")
     assert metric(llm_stack, "llm", counter, **labels) > before
-    assert all(not s.scores for s in recorder.scores if s.episode_id == result.episode_id)
-    assert any(s.unscored for s in recorder.scores) or fault == "slow"
+    assert all(not s.scores for s in published if s.episode_id == result.episode_id)
+    assert any(s.unscored for s in published) or fault == "slow"
     assert httpx.get(f"http://127.0.0.1:{llm_stack.http_ports['llm']}/healthz", timeout=5).status_code == 200
     # with every cluster unscored, h(f) is minus the distance: the same episode as FBE on the FBE stack
     _, fbe, _ = run_episode(session, stack.robot_id, timeout_s=300, world="procedural", seed=SEED,
