@@ -18,7 +18,7 @@ import skimage.graph
 from scipy.spatial import cKDTree
 
 from services.sim.house import EpisodeSpec
-from services.sim.world import World
+from services.sim.world import NO_ROOM, World
 from shared.geometry import Pose2D
 
 GOAL_CATEGORIES = ("chair", "couch", "potted plant", "bed", "toilet", "tv")
@@ -99,7 +99,8 @@ def generate_episode(world: World, seed: int, episode_id: str, categories=GOAL_C
                      success_radius_m: float = SUCCESS_RADIUS_M) -> EpisodeSpec:
     """A random episode, deterministic per seed: a goal category present in the world, a start at a navigable
     cell's centre whose geodesic distance to the goal is finite and within [min, max] (so not already a
-    success), and a uniformly random heading."""
+    success) and, in worlds with rooms, outside the goal's rooms where possible, and a uniformly random
+    heading."""
     if not 0.0 < min_geodesic_m <= max_geodesic_m:
         raise ValueError(f"need 0 < min_geodesic_m <= max_geodesic_m, got {min_geodesic_m}, {max_geodesic_m}")
     rng = np.random.default_rng(seed)
@@ -108,7 +109,12 @@ def generate_episode(world: World, seed: int, episode_id: str, categories=GOAL_C
     for index in rng.permutation(len(candidates)):
         category = candidates[int(index)]
         field = goal_distance_field(world, category, success_radius_m)
-        starts = np.argwhere(world.navigable & (field >= min_geodesic_m) & (field <= max_geodesic_m))
+        allowed = world.navigable & (field >= min_geodesic_m) & (field <= max_geodesic_m)
+        # Where the world has rooms, start outside every room holding the goal (when possible): a goal in
+        # the start room leaves nothing to search for, and no room for semantics to help.
+        goal_rooms = np.setdiff1d(np.unique(world.room_of_cell[world.category_mask(category)]), [NO_ROOM])
+        elsewhere = allowed & ~np.isin(world.room_of_cell, goal_rooms)
+        starts = np.argwhere(elsewhere if elsewhere.any() else allowed)
         if len(starts) == 0:
             continue
         row, col = starts[rng.integers(len(starts))]

@@ -146,3 +146,15 @@ def test_soft_spl_replaces_success_by_the_fraction_of_distance_closed():
     assert soft_spl(0.0, 4.0, 4.0, 4.0) == pytest.approx(1.0)
     assert soft_spl(6.0, 4.0, 4.0, 8.0) == 0.0
     assert soft_spl(math.inf, 4.0, 4.0, 8.0) == 0.0
+
+
+def test_generated_house_episodes_start_outside_the_goal_rooms():
+    from services.sim.generator import generate_house
+    from services.sim.world import NO_ROOM, world_from_house
+
+    for seed in range(6):
+        world = world_from_house(generate_house(seed))
+        spec = generate_episode(world, seed=seed, episode_id=f"e{seed}")
+        goal_rooms = set(np.unique(world.room_of_cell[world.category_mask(spec.object_category)])) - {NO_ROOM}
+        row, col = world.grid.world_to_cell(*spec.start)
+        assert int(world.room_of_cell[row, col]) not in goal_rooms, seed
