@@ -14,8 +14,13 @@ pytestmark = pytest.mark.integration
 FIELDS = ("method", "job", "house", "goal", "success", "spl", "soft_spl", "dtg_m", "steps", "path_length_m")
 
 
+def _row(r: dict) -> tuple:
+    # metrics compared to 1e-9: one CI run differed in the 16th digit of an SPL, same steps and path
+    return tuple(round(r[f], 9) if isinstance(r[f], float) else r[f] for f in FIELDS)
+
+
 def _rows(path) -> dict:
-    return {(r["method"], r["job"]): tuple(r[f] for f in FIELDS) for r in map(json.loads, path.open())}
+    return {(r["method"], r["job"]): _row(r) for r in map(json.loads, path.open())}
 
 
 def test_inproc_and_processes_topologies_give_identical_episodes_and_a_rerun_skips_what_is_done(tmp_path):
@@ -34,7 +39,7 @@ def test_inproc_and_processes_topologies_give_identical_episodes_and_a_rerun_ski
     run_eval(methods, jobs, tmp_path / "inproc", scores_wait_s=10, max_steps=120, topology="inproc")
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{") and line.endswith("}")]
     assert len(rows) == 4 and _rows(tmp_path / "processes" / "results.jsonl") == {
-        (r["method"], r["job"]): tuple(r[f] for f in FIELDS) for r in rows}
+        (r["method"], r["job"]): _row(r) for r in rows}
 
     report = write_report(tmp_path / "processes" / "results.jsonl", tmp_path / "processes", title="test")
     assert report["episodes"] == 4 and set(report["methods"]) == {"fbe", "random"}
