@@ -9,6 +9,7 @@ at the end from results.jsonl alone.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import re
@@ -220,9 +221,16 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
 
 
 def _world_of(job: EpisodeJob, houses_dir: Path | None):
+    # a Gibson or file world serves many episodes (round-robin): load it once, not once per episode
+    return _load_world_cached(job.world, job.house, job.seed if job.world == "procedural" else 0,
+                              houses_dir or Path("."))
+
+
+@functools.lru_cache(maxsize=32)
+def _load_world_cached(world: str, house: str | None, seed: int, houses_dir: Path):
     from services.sim.catalog import load_world
 
-    return load_world(job.world, job.house, job.seed, houses_dir or Path("."))[1]
+    return load_world(world, house, seed, houses_dir)[1]
 
 
 def _running_success(rows: list[dict[str, Any]]) -> str:

@@ -46,7 +46,6 @@ class OracleScorer:
 
     def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M,
                  negatives: bool = True) -> None:
-        self.session = session
         self.negatives = negatives
         self.robot = robot
         self.radius_m = radius_m

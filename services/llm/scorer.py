@@ -204,7 +204,7 @@ class ClusterScorer:
             usable = any(p.usable for p in parsed)
             fractions[polarity] = poll_fractions(parsed, n) if usable else None
         pos = fractions.get("positive")
-        neg = fractions.get("negative", [0.0] * n) if "negative" in self.spec.polarities else [0.0] * n
+        neg = fractions["negative"] if "negative" in fractions else [0.0] * n  # only-positive asks none
         if pos is not None and neg is not None:
             result.pos, result.neg = list(pos), list(neg)
         return result
