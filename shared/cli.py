@@ -69,9 +69,7 @@ def _episode_request(args: argparse.Namespace) -> dict[str, Any]:
 
 def _stack_env(args: argparse.Namespace) -> dict[str, str]:
     chosen = method(args.method)
-    env = {"LFG_PLANNER_POLICY": chosen.policy, "LFG_LOG_LEVEL": os.environ.get("LFG_LOG_LEVEL", "INFO")}
-    if chosen.variant:
-        env["LFG_LLM_VARIANT"] = chosen.variant
+    env = {**chosen.env(), "LFG_LOG_LEVEL": os.environ.get("LFG_LOG_LEVEL", "INFO")}
     if getattr(args, "scores_wait_s", None) is not None:
         env["LFG_PLANNER_SCORES_WAIT_S"] = str(args.scores_wait_s)
     if getattr(args, "frame_size", None):

@@ -50,13 +50,7 @@ class EvalMethod:
         return ROBOT_SERVICES if self.name == "fbe" or self.name in ORACLES else ALL_SERVICES
 
     def env(self) -> dict[str, str]:
-        if self.name in ORACLES:
-            env = {"LFG_PLANNER_POLICY": "lfg"}
-        else:
-            chosen = method(self.name)
-            env = {"LFG_PLANNER_POLICY": chosen.policy}
-            if chosen.variant:
-                env["LFG_LLM_VARIANT"] = chosen.variant
+        env = {"LFG_PLANNER_POLICY": "lfg"} if self.name in ORACLES else method(self.name).env()
         if self.cluster_threshold_m is not None:
             env["LFG_MAPPING_CLUSTER_THRESHOLD_M"] = str(self.cluster_threshold_m)
         return env

@@ -9,6 +9,8 @@
 - ``logprobs``: one short yes/no request per cluster, pos = P(yes) and neg = P(no) of the first
   token, normalised over the two (L3MVN-style scoring, which small local models do better).
 - ``random``: scores drawn from a generator seeded by (seed, goal, cluster), no model at all.
+- ``embedding``: a sentence-embedding model's similarity of the goal to each cluster's labels,
+  mapped to poll-like fractions (shared/embedding.py); milliseconds per set, never cached.
 
 A prompt whose samples all failed or none kept the answer format leaves every cluster unscored,
 so the planner falls back to FBE for them. Only complete answers go to the cache.
@@ -28,6 +30,7 @@ from services.llm.backends import ChatReply, ChatRequest, LlmError, OpenAIChatCl
 from services.llm.cache import AnswerCache, cache_key
 from services.llm.parsing import ParsedReply, parse_reply, poll_fractions, yes_probability
 from services.llm.prompts import PROMPT_VERSION, ClusterDescription, Polarity, polling_messages, yes_no_messages
+from shared.embedding import EmbeddingScorer
 
 NO_COT_MAX_TOKENS = 24
 LOGPROB_CANDIDATES = 10
@@ -36,7 +39,7 @@ REASONING_CHARS = 400
 
 @dataclass(frozen=True)
 class VariantSpec:
-    kind: Literal["poll", "logprobs", "random"]
+    kind: Literal["poll", "logprobs", "random", "embedding"]
     polarities: tuple[Polarity, ...] = ()
     chain_of_thought: bool = True
     samples: int | None = None  # None: the configured n_s
@@ -50,7 +53,9 @@ VARIANTS: dict[str, VariantSpec] = {
     "greedy": VariantSpec("poll", ("positive",), samples=1),
     "logprobs": VariantSpec("logprobs"),
     "random": VariantSpec("random"),
+    "embedding": VariantSpec("embedding"),
 }
+NEEDS_CHAT_MODEL = ("poll", "logprobs")
 
 
 @dataclass
@@ -93,14 +98,17 @@ class ClusterScorer:
     def __init__(self, variant: str, client: OpenAIChatClient | None, model_name: str,
                  sampling: SamplingSettings = SamplingSettings(), cache: AnswerCache | None = None,
                  count_reply: Callable[[str], None] = _no_count,
-                 count_error: Callable[[str], None] = _no_count) -> None:
+                 count_error: Callable[[str], None] = _no_count, embedder: EmbeddingScorer | None = None) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
         self.variant = variant
         self.spec = VARIANTS[variant]
-        if self.spec.kind != "random" and client is None:
+        if self.spec.kind in NEEDS_CHAT_MODEL and client is None:
             raise ValueError(f"variant {variant!r} needs a language model client")
+        if self.spec.kind == "embedding" and embedder is None:
+            raise ValueError("variant 'embedding' needs an embedding model")
         self.client = client
+        self.embedder = embedder
         self.model_name = model_name if self.spec.kind != "random" else "none"
         self.sampling = sampling
         self.cache = cache or AnswerCache(None)
@@ -117,6 +125,8 @@ class ClusterScorer:
 
     def cached(self, goal: str, clusters: list[ClusterDescription]) -> SetScores | None:
         """The stored answer for this set, mapped onto these clusters' keys; None if never asked."""
+        if self.spec.kind == "embedding":
+            return None  # recomputing takes milliseconds
         answer = self.cache.get(self._key(goal, clusters))
         if answer is None or len(answer["pos"]) != len(clusters):
             return None
@@ -140,12 +150,14 @@ class ClusterScorer:
         started = time.perf_counter()
         if self.spec.kind == "random":
             result = self._random(goal, clusters)
+        elif self.spec.kind == "embedding":
+            result = self._embedding(goal, clusters)
         elif self.spec.kind == "logprobs":
             result = await self._logprobs(goal, clusters, on_reply)
         else:
             result = await self._poll(goal, clusters, on_reply)
         result.latency_s = time.perf_counter() - started
-        if result.complete:
+        if result.complete and self.spec.kind != "embedding":
             self.cache.put(self._key(goal, clusters),
                            {"pos": result.pos, "neg": result.neg, "reasonings": result.reasonings},
                            goal=goal, variant=self.variant, model=self.model_name,
@@ -160,6 +172,10 @@ class ClusterScorer:
             pos.append(float(p))
             neg.append(float(n))
         return SetScores([c.key for c in clusters], pos, neg)
+
+    def _embedding(self, goal: str, clusters: list[ClusterDescription]) -> SetScores:
+        scores = self.embedder.score(goal, [c.labels for c in clusters])
+        return SetScores([c.key for c in clusters], list(scores.pos), list(scores.neg))
 
     async def _ask(self, request: ChatRequest, on_reply: Callable[[int], None] | None) -> ChatReply | LlmError:
         try:
@@ -230,5 +246,8 @@ class ClusterScorer:
         return result
 
     def describe(self) -> dict[str, Any]:
-        return {"variant": self.variant, "model": self.model_name, "samples": self._samples(),
-                "prompts": PROMPT_VERSION, "cache_entries": self.cache.size(), "cache_hits": self.cache.hits}
+        described = {"variant": self.variant, "model": self.model_name, "samples": self._samples(),
+                     "prompts": PROMPT_VERSION, "cache_entries": self.cache.size(), "cache_hits": self.cache.hits}
+        if self.embedder is not None:
+            described["embedding"] = self.embedder.describe()
+        return described

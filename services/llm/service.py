@@ -26,8 +26,9 @@ from services.llm.backends import OpenAIChatClient
 from services.llm.cache import AnswerCache
 from services.llm.embedded import EmbeddedLlamaServer, EmbeddedModelError
 from services.llm.prompts import ClusterDescription, describe_clusters
-from services.llm.scorer import VARIANTS, ClusterScorer, SamplingSettings, SetScores
-from shared.config import LlmSettings
+from services.llm.scorer import NEEDS_CHAT_MODEL, VARIANTS, ClusterScorer, SamplingSettings, SetScores
+from shared.config import EmbeddingSettings, LlmSettings
+from shared.embedding import load_embedding_scorer, resolve_model_dir
 from shared.keys import ANY_ROBOT, LLM_USAGE, Stream
 from shared.messages import Clusters, ClusterScore, LlmUsage, LlmUsageQuery, Scores, decode, encode
 from shared.runner import ServiceContext, ServiceShell, ServiceStartError
@@ -64,6 +65,10 @@ class LlmService(ServiceShell):
 
     def __init__(self, settings: LlmSettings) -> None:
         self.settings = settings
+        # read at construction so a bad LFG_EMBEDDING_* value fails as configuration at start
+        self.embedding_settings = EmbeddingSettings() if settings.variant == "embedding" else None
+        if self.embedding_settings is not None:
+            resolve_model_dir(self.embedding_settings)
         self.robots: dict[str, _RobotQueue] = {}
         self.embedded: EmbeddedLlamaServer | None = None
         self.client: OpenAIChatClient | None = None
@@ -89,14 +94,20 @@ class LlmService(ServiceShell):
         self.set_seconds = Histogram("lfg_llm_set_seconds", "Time to score one cluster set",
                                      buckets=(0.01, 0.1, 0.5, 1, 2, 5, 10, 20, 60, 120), registry=r)
         self.in_flight = Gauge("lfg_llm_sets_in_flight", "Cluster sets being scored now", registry=r)
-        model_name = self._start_backend(r) if VARIANTS[s.variant].kind != "random" else "none"
+        kind = VARIANTS[s.variant].kind
+        embedder = None
+        if kind == "embedding":
+            embedder = load_embedding_scorer(self.embedding_settings)
+            model_name = embedder.model_name
+        else:
+            model_name = self._start_backend(r) if kind in NEEDS_CHAT_MODEL else "none"
         self.cache = AnswerCache(s.cache_path)
         self.scorer = ClusterScorer(
             s.variant, self.client, model_name,
             SamplingSettings(n_samples=s.n_samples, temperature=s.temperature, max_tokens=s.max_tokens, seed=s.seed,
                              reasonings_kept=s.reasonings_kept),
             cache=self.cache, count_reply=lambda st: self.replies.labels(st).inc(),
-            count_error=lambda reason: self.failures.labels(reason).inc())
+            count_error=lambda reason: self.failures.labels(reason).inc(), embedder=embedder)
         self._loop_thread.start()
         ctx.subscribe(Stream.CLUSTERS, self.on_clusters, robot=ANY_ROBOT)
         ctx.queryable(LLM_USAGE, self.on_usage_query, robot=ANY_ROBOT)

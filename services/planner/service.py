@@ -3,8 +3,10 @@
 Each step it gathers the mapping service's messages of one frame (grid, clusters, frontiers and,
 when flagged, the goal sighting), then: goal mapped -> go to it and STOP when close; else pick
 the frontier maximising h(f) (paper, "Instantiating LFG") and follow a geodesic path to it;
-nothing reachable left -> STOP. Language scores enter h(f) through `self.scores`, keyed by each
-cluster's content; clusters without scores count as unscored, so with no scorer this is FBE.
+nothing reachable left -> STOP. Language scores enter h(f) keyed by each cluster's content:
+the llm service's (`plan.scores`) and, in hybrid mode, the planner's own embedding scores
+(`plan.local_scores`, computed the moment a cluster set is new), which the llm service's replace
+or are blended with. Clusters without scores count as unscored, so with no scorer this is FBE.
 """
 
 from __future__ import annotations
@@ -16,13 +18,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from fastapi import APIRouter
 from prometheus_client import Counter, Histogram
 
 from services.planner.control import CollisionMonitor, GoalApproach, next_action
 from services.planner.pathing import DistanceField, PathingError, traversable_mask
 from services.planner.scoring import ScoringParams, choose_frontier, choose_frontier_toward_cluster
 from shared.actions import Action
-from shared.config import PlannerSettings
+from shared.config import EmbeddingSettings, PlannerSettings
+from shared.embedding import EmbeddingScorer, load_embedding_scorer, resolve_model_dir
 from shared.geometry import UNKNOWN, GridSpec, Pose2D
 from shared.keys import Stream
 from shared.messages import (ActionCommand, Clusters, EpisodeStatus, Frontiers, GoalSighting, MapGrid, Scores,
@@ -32,6 +36,8 @@ from shared.runner import ServiceContext, ServiceShell
 log = logging.getLogger(__name__)
 
 UNREACHABLE_GOAL_GIVE_UP_STEPS = 25
+MAX_EMBEDDED_LABELS = 10  # per cluster, as the llm service shows them
+SCORES_LISTED = 512  # by GET /scores
 ESCAPE_AFTER_STUCK_STEPS = 3
 
 
@@ -67,10 +73,21 @@ class EpisodePlan:
     near_target_steps: int = 0
     scan_turns: int = 0
     last_subgoal: dict[str, Any] = field(default_factory=dict)
-    scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> newest (pos, neg)
+    scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> llm service's (pos, neg)
+    local_scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> on-robot embedding
+    locally_scored_sets: set[str] = field(default_factory=set)
     answered_sets: set[str] = field(default_factory=set)  # Clusters.set_key() values the scorer answered
     llm_requests: int = 0
     llm_tokens: int = 0
+
+
+def combined_scores(llm: tuple[float, float] | None, local: tuple[float, float] | None,
+                    llm_weight: float) -> tuple[float, float] | None:
+    """Hybrid: the llm service's scores where they exist (blended with the on-robot ones by llm_weight),
+    else the on-robot embedding scores, else None (unscored)."""
+    if llm is None or local is None:
+        return llm if llm is not None else local
+    return (llm_weight * llm[0] + (1 - llm_weight) * local[0], llm_weight * llm[1] + (1 - llm_weight) * local[1])
 
 
 class PlannerService(ServiceShell):
@@ -90,6 +107,11 @@ class PlannerService(ServiceShell):
         self.waits_for_scores = self.uses_scores and settings.scores_wait_s > 0
         self._full_turn_steps = int(np.ceil(360.0 / settings.turn_deg))
         self.decision_s: deque[float] = deque(maxlen=10_000)
+        self.embedder: EmbeddingScorer | None = None
+        # read here, not in setup, so a bad LFG_EMBEDDING_* value fails as configuration at start
+        self.embedding_settings = EmbeddingSettings() if settings.local_embedding and self.uses_scores else None
+        if self.embedding_settings is not None:
+            resolve_model_dir(self.embedding_settings)
 
     def setup(self, ctx: ServiceContext) -> None:
         self.ctx = ctx
@@ -109,6 +131,15 @@ class PlannerService(ServiceShell):
         self.scores_wait_timeouts = Counter("lfg_planner_scores_wait_timeouts_total",
                                             "Steps decided without the scores they waited for",
                                             registry=ctx.registry)
+        if self.embedding_settings is not None:
+            self.embedder = load_embedding_scorer(self.embedding_settings)
+            self.local_sets = Counter("lfg_planner_local_embedding_sets_total", "Cluster sets scored on the robot",
+                                      registry=ctx.registry)
+            self.local_seconds = Histogram("lfg_planner_local_embedding_seconds", "Time to score one set on the robot",
+                                           buckets=(0.001, 0.005, 0.01, 0.05, 0.1, 0.5, 1), registry=ctx.registry)
+        router = APIRouter()
+        router.add_api_route("/scores", self.scores_in_use, methods=["GET"])
+        ctx.add_routes(router)
         for stream, handler in ((Stream.TASK, self.on_task), (Stream.MAP_GRID, self.on_grid),
                                 (Stream.CLUSTERS, self.on_clusters), (Stream.FRONTIERS, self.on_frontiers),
                                 (Stream.GOAL_SIGHTING, self.on_goal), (Stream.SCORES, self.on_scores)):
@@ -157,7 +188,26 @@ class PlannerService(ServiceShell):
         self._receive(message, "grid")
 
     def on_clusters(self, message: Clusters) -> None:
+        if self.embedder is not None:
+            self._score_locally(message)
         self._receive(message, "clusters")
+
+    def _score_locally(self, message: Clusters) -> None:
+        """Hybrid: embedding scores for a new set at once, so the robot never lacks a heuristic."""
+        if self._slot(message.episode_id, message.frame_id) is None or message.goal_category is None \
+                or not message.clusters:
+            return
+        plan = self.plan
+        set_key = message.set_key()
+        if set_key in plan.locally_scored_sets:
+            return
+        labels = {c.key: sorted(set(c.labels))[:MAX_EMBEDDED_LABELS] for c in message.clusters}
+        keys = sorted(labels)  # one entry per key, as the llm service asks: shared keys share scores
+        result = self.embedder.score(message.goal_category, [labels[k] for k in keys])
+        plan.local_scores.update({k: (p, n) for k, p, n in zip(keys, result.pos, result.neg)})
+        plan.locally_scored_sets.add(set_key)
+        self.local_sets.inc()
+        self.local_seconds.observe(result.latency_s)
 
     def on_frontiers(self, message: Frontiers) -> None:
         self._receive(message, "frontiers")
@@ -337,14 +387,15 @@ class PlannerService(ServiceShell):
         """Cluster centres with their (pos, neg); NaN marks a cluster no scorer has answered for yet."""
         if clusters is None:  # a step decided on timeout without its clusters
             return np.empty((0, 2)), np.empty(0), np.empty(0)
-        scores = self.plan.scores
         n = len(clusters.clusters)
         centers = np.array([(c.center_x_m, c.center_y_m) for c in clusters.clusters], dtype=np.float64).reshape(n, 2)
         pos = np.full(n, np.nan)
         neg = np.full(n, np.nan)
         for i, cluster in enumerate(clusters.clusters):
-            if cluster.key in scores:
-                pos[i], neg[i] = scores[cluster.key]
+            both = combined_scores(self.plan.scores.get(cluster.key), self.plan.local_scores.get(cluster.key),
+                                   self.settings.llm_weight)
+            if both is not None:
+                pos[i], neg[i] = both
         return centers, pos, neg
 
     def _follow(self, field_: DistanceField, spec: GridSpec, pose: Pose2D, target: tuple[int, int]) -> Action:
@@ -358,6 +409,19 @@ class PlannerService(ServiceShell):
         x, y = spec.cell_to_world(cell[0], cell[1])
         return {"target_x_m": float(x), "target_y_m": float(y)}
 
+    def scores_in_use(self) -> dict[str, Any]:
+        """GET /scores: this episode's scores per cluster key and where they came from (llm, embedding, both)."""
+        plan = self.plan
+        if plan is None:
+            return {"episode_id": None, "clusters": []}
+        remote, local = dict(plan.scores), dict(plan.local_scores)  # copies: the loop thread writes them
+        rows = []
+        for key in sorted(set(remote) | set(local))[:SCORES_LISTED]:
+            pos, neg = combined_scores(remote.get(key), local.get(key), self.settings.llm_weight)
+            source = "both" if key in remote and key in local else "llm" if key in remote else "embedding"
+            rows.append({"key": key, "source": source, "pos": pos, "neg": neg})
+        return {"episode_id": plan.episode_id, "llm_weight": self.settings.llm_weight, "clusters": rows}
+
     def state(self) -> dict[str, Any]:
         plan = self.plan
         recent = np.array(self.decision_s) * 1000 if self.decision_s else np.zeros(1)
@@ -366,6 +430,8 @@ class PlannerService(ServiceShell):
                 "steps": plan.steps if plan else 0, "outcome": plan.outcome if plan else None,
                 "path_length_m": round(plan.path_length_m, 3) if plan else 0.0,
                 "subgoal": plan.last_subgoal if plan else {}, "scored_clusters": len(plan.scores) if plan else 0,
+                "locally_scored_clusters": len(plan.local_scores) if plan else 0,
+                "local_embedding": self.embedder.describe() if self.embedder else None,
                 "answered_sets": len(plan.answered_sets) if plan else 0,
                 "decision_ms": {"mean": round(float(recent.mean()), 3),
                                 "p50": round(float(np.percentile(recent, 50)), 3),
