@@ -131,9 +131,12 @@ def _house_cluster_sets(houses: int, seed: int, threshold_m: float) -> list[tupl
 
 
 def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, n_samples: int = 10,
-                       threshold_m: float = 6.0) -> dict[str, Any]:
-    """Requests, tokens and seconds per cluster set for each scoring variant, with the embedded model."""
+                       threshold_m: float = 3.0) -> dict[str, Any]:
+    """Requests, tokens and seconds per cluster set for each scoring variant, with the embedded model
+    (the embedding variant: its sentence-embedding model, first with an empty vector cache, then warm)."""
     import asyncio
+
+    from shared.embedding import EmbeddingScorer
 
     from services.llm.backends import OpenAIChatClient
     from services.llm.embedded import EmbeddedLlamaServer
@@ -147,21 +150,26 @@ def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, 
             async def one_variant() -> list[dict[str, Any]]:
                 client = OpenAIChatClient(server.base_url, server.model_name, timeout_s=120, concurrency=4)
                 replies: dict[str, int] = {}
+                embedder = EmbeddingScorer() if variant == "embedding" else None
                 scorer = ClusterScorer(variant, client, server.model_name, SamplingSettings(n_samples=n_samples),
-                                       count_reply=lambda st: replies.__setitem__(st, replies.get(st, 0) + 1))
+                                       count_reply=lambda st: replies.__setitem__(st, replies.get(st, 0) + 1),
+                                       embedder=embedder)
                 out = []
                 try:
                     for goal, clusters in cluster_sets:
                         result = await scorer.compute(goal, clusters)
                         out.append({"clusters": len(clusters), "requests": result.requests, "tokens": result.tokens,
                                     "seconds": result.latency_s, "scored": len(result.scored())})
+                    warm = [(await scorer.compute(goal, clusters)).latency_s for goal, clusters in cluster_sets] \
+                        if embedder is not None else []
                 finally:
                     await client.aclose()
-                out.append({"replies": replies})
+                out.append({"replies": replies, "warm": warm})
                 return out
 
             per_set = asyncio.run(one_variant())
-            replies = per_set.pop()["replies"]
+            extra = per_set.pop()
+            replies = extra["replies"]
             n = len(per_set)
             rows.append({"variant": variant, "sets": n,
                          "clusters_per_set": round(sum(r["clusters"] for r in per_set) / n, 2),
@@ -171,6 +179,8 @@ def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, 
                          "scored_fraction": round(sum(r["scored"] for r in per_set)
                                                   / max(1, sum(r["clusters"] for r in per_set)), 3),
                          "reply_status": replies})
+            if extra["warm"]:  # the same sets again: every label vector comes from the cache
+                rows[-1]["warm_seconds_per_set"] = round(sum(extra["warm"]) / n, 4)
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     return {"bench": "llm_cost_embedded", "model": "SmolLM2-135M-Instruct Q4_1", "n_samples": n_samples,
             "threshold_m": threshold_m, "variants": rows}

@@ -168,7 +168,8 @@ def _cmd_bench_llm(args: argparse.Namespace) -> int:
         report = run_llm_latency_bench(delays, episodes=args.episodes, seed=args.seed, reply=args.reply)
     else:
         variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
-        report = run_llm_cost_bench(variants, sets=args.sets, seed=args.seed, n_samples=args.n_samples)
+        report = run_llm_cost_bench(variants, sets=args.sets, seed=args.seed, n_samples=args.n_samples,
+                                    threshold_m=args.threshold_m)
     print(json.dumps(report), flush=True)
     return 0
 
@@ -247,15 +248,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")
     p.add_argument("--methods", default="fbe,lfg,oracle",
-                   help="comma separated: fbe, lfg, greedy, only-positive, no-cot, ask, random, logprobs, oracle; "
-                        "NAME@Xm runs it at cluster threshold X m (e.g. lfg@3m)")
+                   help="comma separated: fbe, lfg, greedy, only-positive, no-cot, ask, random, logprobs, embedding, "
+                        "hybrid, oracle, oracle-positive; NAME@Xm runs it at cluster threshold X m (e.g. lfg@6m)")
     p.add_argument("--world", choices=["procedural", "gibson", "file"], default="procedural")
     p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/eval")
     p.add_argument("--topology", choices=["processes", "inproc"], default="processes")
-    p.add_argument("--cluster-threshold-m", type=float, default=None, help="default: the mapping setting (6 m)")
+    p.add_argument("--cluster-threshold-m", type=float, default=None, help="default: the mapping setting (3 m)")
     p.add_argument("--scores-wait-s", type=float, default=10.0,
                    help="lockstep: how long a step may wait for the scores of a new cluster set")
     p.add_argument("--max-steps", type=int, default=500)
@@ -269,8 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--delays-s", default="0,3", help="latency: LLM delays per request to compare")
     p.add_argument("--reply", choices=["first", "blank"], default="first",
                    help="latency: the scripted model names cluster 1 (steers the robot) or nothing (FBE paths)")
-    p.add_argument("--variants", default="lfg,only-positive,no-cot,ask,greedy,logprobs,random")
+    p.add_argument("--variants", default="lfg,only-positive,no-cot,ask,greedy,logprobs,random,embedding")
     p.add_argument("--sets", type=int, default=4, help="cost: cluster sets (one generated house each)")
+    p.add_argument("--threshold-m", type=float, default=3.0, help="cost: the houses' cluster threshold")
     p.add_argument("--n-samples", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(fn=_cmd_bench_llm)

@@ -102,7 +102,9 @@ class MappingSettings(_Settings):
     obstacle_max_height_m: float | None = Field(None, gt=0, description="default: the camera height")
     min_frontier_cells: int = Field(8, ge=1)
     merge_radius_m: float = Field(0.6, gt=0)
-    cluster_threshold_m: float = Field(6.0, gt=0)
+    # The paper's 6 m suits real buildings; our eval (README, "Benchmark") found 3 m as good on Gibson and
+    # better in generated houses, whose 6 m clusters span rooms and mix their labels.
+    cluster_threshold_m: float = Field(3.0, gt=0)
     cluster_linkage: Literal["complete", "average", "single", "ward"] = "complete"
     min_goal_sightings: int = Field(1, ge=1)
     snapshot_every_steps: int = Field(10, ge=1)

@@ -279,10 +279,10 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Methods", ""]
         lines += _table(
             ["Method", "Episodes", "Success (%)", "SPL (%)", "Soft SPL (%)", "DTG (m)", "LLM req/ep", "tokens/ep",
-             "Paper HM3D success / SPL", *delta_header],
+             "cached sets/ep", "Paper HM3D success / SPL", *delta_header],
             [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]), _percent(s["soft_spl"]),
               _metres(s["dtg_m"]), f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}",
-              _paper(m, "success", "spl"), *delta(m)]
+              _cached(s), _paper(m, "success", "spl"), *delta(m)]
              for m in main_methods for s in [summary[m]]])
         lines.append("")
 
@@ -291,11 +291,11 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
     if [m for m in ablations if m != "lfg"]:
         lines += ["## Ablations", ""]
         lines += _table(
-            ["Method", "Episodes", "Success (%)", "SPL (%)", "LLM req/ep", "tokens/ep", "Paper HM3D success (%)",
-             *delta_header],
+            ["Method", "Episodes", "Success (%)", "SPL (%)", "LLM req/ep", "tokens/ep", "cached sets/ep",
+             "Paper HM3D success (%)", *delta_header],
             [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]),
-              f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}", _paper(m, "success"),
-              *delta(m)]
+              f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}", _cached(s),
+              _paper(m, "success"), *delta(m)]
              for m in ablations for s in [summary[m]]])
         lines.append("")
 
@@ -315,10 +315,20 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
              for m in sweep for s in [summary[m]]])
         lines.append("")
 
+    lines += [("cached sets/ep: cluster sets per episode answered from the LLM cache that all episodes share "
+               "(no request sent)."), ""]
+    if "hybrid" in summary or any(m.startswith("hybrid@") for m in summary):
+        lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
+                   "count from the first step and the LLM's replace them when they come, so its episodes depend "
+                   "on how fast the model answers and do not repeat exactly."), ""]
     if delta_header:
         lines += [("Δ: mean paired difference over the episodes both methods ran (same house, episode and seed), "
                    "in percentage points; * marks a 95% interval that excludes 0."), ""]
     return "\n".join(lines)
+
+
+def _cached(s: dict) -> str:
+    return f"{s.get('llm_cache_hits_per_episode', 0.0):.1f}"
 
 
 def _threshold_text(threshold: float | None) -> str:

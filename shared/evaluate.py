@@ -51,6 +51,9 @@ class EvalMethod:
 
     def env(self) -> dict[str, str]:
         env = {"LFG_PLANNER_POLICY": "lfg"} if self.name in ORACLES else method(self.name).env()
+        if env.get("LFG_PLANNER_LOCAL_EMBEDDING") == "true":
+            # hybrid is measured as it runs on the robot: it acts on its embedding scores and never waits for the LLM
+            env["LFG_PLANNER_SCORES_WAIT_S"] = "0"
         if self.cluster_threshold_m is not None:
             env["LFG_MAPPING_CLUSTER_THRESHOLD_M"] = str(self.cluster_threshold_m)
         return env

@@ -141,7 +141,7 @@ def test_cache_answers_the_same_set_again_without_asking_even_after_a_restart(se
 
 
 def test_every_variant_of_the_paper_is_known():
-    assert set(VARIANTS) == {"lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs"}
+    assert set(VARIANTS) == {"lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding"}
     with pytest.raises(ValueError, match="unknown variant"):
         ClusterScorer("oracle", None, "none")
     with pytest.raises(ValueError, match="needs a language model"):
