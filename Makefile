@@ -41,21 +41,31 @@ bench: $(STAMP)
 	$(PY) -m shared.cli bench --episodes 3 --frame-size 160x120
 
 EPISODES ?= 100
-# lfg and its ablations with the embedded model cost about 50 s per new cluster set: add them with care
-EVAL_METHODS ?= fbe,oracle,random
+# lfg and its ablations wait for the embedded model, about 50 s per new cluster set for lfg (10 minutes
+# an episode on 2 cores): add them with care. hybrid never waits for it, so it costs what embedding does.
+EVAL_METHODS ?= fbe,oracle,random,embedding,hybrid
+LLM_WAIT_S ?= 300
 
 eval: $(STAMP)
 	$(PY) -m shared.cli eval --methods $(EVAL_METHODS) --world procedural --episodes $(EPISODES) \
-		--out runs/eval/procedural --topology inproc
+		--out runs/eval/procedural --topology inproc --scores-wait-s $(LLM_WAIT_S)
 
 eval-gibson: $(STAMP)
 	$(PY) -m shared.cli eval --methods $(EVAL_METHODS) --world gibson --houses ../shared/data/gibson-semmap \
-		--episodes $(EPISODES) --out runs/eval/gibson --topology inproc
+		--episodes $(EPISODES) --out runs/eval/gibson --topology inproc --scores-wait-s $(LLM_WAIT_S)
 
-# episodes per minute of FBE with each topology (the report's wall_s column)
+# episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with
+# processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)
+LFG_EPISODES ?= 2
 bench-eval: $(STAMP)
-	$(PY) -m shared.cli eval --methods fbe --episodes 20 --out runs/bench/eval-inproc --topology inproc
+	$(PY) -m shared.cli eval --methods fbe --episodes 100 --out runs/bench/eval-inproc --topology inproc
 	$(PY) -m shared.cli eval --methods fbe --episodes 20 --out runs/bench/eval-processes --topology processes
+	$(PY) -m shared.cli eval --methods lfg --episodes $(LFG_EPISODES) --scores-wait-s $(LLM_WAIT_S) \
+		--out runs/bench/eval-lfg-inproc --topology inproc
+	$(PY) -m shared.cli eval --methods lfg --episodes $(LFG_EPISODES) --scores-wait-s $(LLM_WAIT_S) \
+		--out runs/bench/eval-lfg-processes --topology processes
+	$(PY) -m shared.cli eval-speed runs/bench/eval-inproc runs/bench/eval-processes \
+		runs/bench/eval-lfg-inproc runs/bench/eval-lfg-processes
 
 bench-llm: $(STAMP)
 	$(PY) -m shared.cli bench-llm latency --episodes 5 --delays-s 0,3

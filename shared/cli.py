@@ -174,6 +174,15 @@ def _cmd_bench_llm(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_speed(args: argparse.Namespace) -> int:
+    from shared.evalreport import load_results, speed_table
+
+    for folder in args.dirs:
+        for line in speed_table(load_results(Path(folder) / "results.jsonl")):
+            print(json.dumps({"out": folder, **line}), flush=True)
+    return 0
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     from shared.evaluate import EvalError, episode_jobs, parse_methods, run_eval
     from shared.evalreport import write_report
@@ -245,6 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frame-size", default="160x120")
     p.set_defaults(fn=_cmd_bench)
+
+    p = sub.add_parser("eval-speed", help="episodes per minute per method and topology of finished evals")
+    p.add_argument("dirs", nargs="+", help="eval output folders (each with a results.jsonl)")
+    p.set_defaults(fn=_cmd_eval_speed)
 
     p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")
     p.add_argument("--methods", default="fbe,lfg,oracle",

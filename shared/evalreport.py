@@ -398,3 +398,22 @@ def write_report(results_path: Path, out_dir: Path, *, title: str) -> dict:
     (out_dir / "summary.md").write_text(markdown, encoding="utf-8")
     plot_summary(summary, out_dir / "summary.png", title=title)
     return report
+
+
+# ----------------------------------------------------------------------------------------------- speed
+
+def speed_table(rows: Sequence[dict]) -> list[dict[str, Any]]:
+    """Episodes per minute and steps per second per (method, topology), from the episodes' own wall_s
+    (stack start-up, paid once per method, is left out)."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in rows:
+        groups.setdefault((str(row["method"]), str(row.get("topology", "?"))), []).append(row)
+    table = []
+    for (method, topology), group in groups.items():
+        wall_s = sum(float(r["wall_s"]) for r in group)
+        steps = sum(int(r["steps"]) for r in group)
+        table.append({"method": method, "topology": topology, "episodes": len(group), "wall_s": round(wall_s, 1),
+                      "episodes_per_min": round(60 * len(group) / wall_s, 2) if wall_s else None,
+                      "steps_per_s": round(steps / wall_s, 1) if wall_s else None,
+                      "minutes_per_100_episodes": round(100 * wall_s / len(group) / 60, 1)})
+    return table

@@ -354,3 +354,14 @@ def test_write_report_refuses_empty_results(tmp_path):
     with pytest.raises(ValueError) as error:
         write_report(results, tmp_path / "report", title="none")
     assert error.value.reason == "empty"
+
+
+def test_speed_is_episodes_per_minute_of_the_episodes_own_time():
+    from shared.evalreport import speed_table
+
+    rows = [make_row("fbe", "h1", i, True) | {"topology": "inproc", "wall_s": 3.0, "steps": 150} for i in range(4)]
+    rows += [make_row("lfg", "h1", 0, True) | {"topology": "processes", "wall_s": 600.0, "steps": 300}]
+    table = {(r["method"], r["topology"]): r for r in speed_table(rows)}
+    assert table["fbe", "inproc"]["episodes_per_min"] == 20.0 and table["fbe", "inproc"]["steps_per_s"] == 50.0
+    assert table["fbe", "inproc"]["minutes_per_100_episodes"] == 5.0
+    assert table["lfg", "processes"]["episodes_per_min"] == 0.1 and table["lfg", "processes"]["episodes"] == 1

@@ -14,6 +14,11 @@ def test_methods_parse_with_thresholds_and_unknown_ones_are_refused():
     assert methods[1].env()["LFG_MAPPING_CLUSTER_THRESHOLD_M"] == "3.0"
     assert methods[1].env()["LFG_LLM_VARIANT"] == "lfg" and "llm" in methods[1].services
     assert "llm" not in methods[2].services and methods[2].env()["LFG_PLANNER_POLICY"] == "lfg"
+    embedding, hybrid = parse_methods("embedding,hybrid")
+    assert embedding.env()["LFG_LLM_VARIANT"] == "embedding" and "LFG_PLANNER_LOCAL_EMBEDDING" not in embedding.env()
+    # hybrid: the planner's own embedding scores, the LLM behind them, and no step waits for it (as on a robot)
+    assert hybrid.env()["LFG_PLANNER_LOCAL_EMBEDDING"] == "true" and hybrid.env()["LFG_LLM_VARIANT"] == "lfg"
+    assert hybrid.env()["LFG_PLANNER_SCORES_WAIT_S"] == "0" and "LFG_PLANNER_SCORES_WAIT_S" not in embedding.env()
     with pytest.raises(EvalError, match="unknown method"):
         parse_methods("fbe,gpt5")
     with pytest.raises(EvalError, match="no methods"):
