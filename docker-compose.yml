@@ -75,6 +75,9 @@ services:
       <<: *env
       LFG_PLANNER_HTTP_PORT: "8105"
       LFG_PLANNER_POLICY: ${LFG_PLANNER_POLICY:-lfg}
+      # hybrid: embedding scores on the robot at once (no network), the LLM's replace them when they come
+      LFG_PLANNER_LOCAL_EMBEDDING: ${LFG_PLANNER_LOCAL_EMBEDDING:-false}
+      LFG_PLANNER_LLM_WEIGHT: ${LFG_PLANNER_LLM_WEIGHT:-1.0}
     ports: ["8105:8105"]
 
   llm:

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from shared.config import METHODS, BusSettings, method
+from shared.config import METHODS, BusSettings, method, scores_wait_env
 from shared.logs import configure_logging
 
 log = logging.getLogger("lfg")
@@ -71,7 +71,7 @@ def _stack_env(args: argparse.Namespace) -> dict[str, str]:
     chosen = method(args.method)
     env = {**chosen.env(), "LFG_LOG_LEVEL": os.environ.get("LFG_LOG_LEVEL", "INFO")}
     if getattr(args, "scores_wait_s", None) is not None:
-        env["LFG_PLANNER_SCORES_WAIT_S"] = str(args.scores_wait_s)
+        env.update(scores_wait_env(args.scores_wait_s))
     if getattr(args, "frame_size", None):
         width, height = args.frame_size.lower().split("x")
         env["LFG_SIM_FRAME_WIDTH_PX"], env["LFG_SIM_FRAME_HEIGHT_PX"] = width, height

@@ -111,6 +111,8 @@ class MappingSettings(_Settings):
     detections_wait_s: float = Field(2.0, ge=0, description="how long a frame waits for its detections")
 
 
+SCORES_WAIT_MARGIN_S = 10.0  # beyond a planner's scores wait, before the sim resends the frame
+
 PlannerPolicy = Literal["fbe", "lfg", "greedy"]
 LlmVariant = Literal["lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding"]
 
@@ -147,6 +149,16 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     # embedding scores on the robot at once; the LLM's polled scores replace them when they come
     Method("hybrid", "lfg", "lfg", local_embedding=True),
 )}
+
+
+def scores_wait_env(wait_s: float) -> dict[str, str]:
+    """A lockstep scores wait, with a sim that neither resends a frame nor gives its episode up while the
+    planner is waiting for the scores it needs (SmolLM2 takes about 50 s for an lfg set)."""
+    env = {"LFG_PLANNER_SCORES_WAIT_S": str(wait_s)}
+    if wait_s > 0:
+        default = SimSettings.model_fields["action_timeout_s"].default
+        env["LFG_SIM_ACTION_TIMEOUT_S"] = str(max(default, wait_s + SCORES_WAIT_MARGIN_S))
+    return env
 
 
 def method(name: str) -> Method:

@@ -22,7 +22,7 @@ from typing import Any, Iterator
 from tqdm import tqdm
 
 from shared.bus import open_session
-from shared.config import METHODS, method
+from shared.config import METHODS, method, scores_wait_env
 from shared.episode_client import EpisodeRecorder, run_episode
 from shared.stack import ALL_SERVICES, ROBOT_SERVICES, Stack
 
@@ -153,7 +153,7 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
                     desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True)
     try:
         for m, pending in _iter_pending(methods, jobs, results):
-            env = {"LFG_LOG_LEVEL": "WARNING", "LFG_PLANNER_SCORES_WAIT_S": str(scores_wait_s),
+            env = {"LFG_LOG_LEVEL": "WARNING", **scores_wait_env(scores_wait_s),
                    "LFG_LLM_CACHE_PATH": str((out_dir / "llm-cache.sqlite").resolve()), **(extra_env or {}),
                    **m.env()}
             if houses_dir is not None and jobs[0].world == "gibson":

@@ -49,3 +49,14 @@ def test_each_method_names_a_planner_policy_and_at_most_one_scorer():
 
 def test_planner_never_waits_for_scores_by_default():
     assert PlannerSettings().scores_wait_s == 0.0
+
+
+def test_a_scores_wait_keeps_the_sim_from_giving_the_step_up():
+    from shared.config import SimSettings, scores_wait_env
+
+    assert scores_wait_env(0) == {"LFG_PLANNER_SCORES_WAIT_S": "0"}
+    env = scores_wait_env(300)
+    assert env["LFG_PLANNER_SCORES_WAIT_S"] == "300"
+    # the sim resends only after the planner's wait is over, so a slow model never ends the episode
+    assert float(env["LFG_SIM_ACTION_TIMEOUT_S"]) > 300
+    assert float(scores_wait_env(1)["LFG_SIM_ACTION_TIMEOUT_S"]) >= SimSettings().action_timeout_s
