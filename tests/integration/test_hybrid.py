@@ -107,3 +107,27 @@ def test_a_missing_embedding_model_stops_the_planner_before_it_joins_the_bus(tmp
     assert done.returncode != 0
     assert "planner: invalid configuration: embedding model folder not found" in done.stderr
     assert "no-model" in done.stderr and "Zenoh" not in done.stderr
+
+
+def test_the_llm_service_scores_clusters_with_the_embedding_model(tmp_path):
+    stack = Stack.on_free_ports("itembed", log_dir=tmp_path, env={
+        "LFG_PLANNER_POLICY": "lfg", "LFG_PLANNER_SCORES_WAIT_S": "20", "LFG_LLM_VARIANT": "embedding",
+        "LFG_LLM_CACHE_PATH": "", "LFG_SIM_ACTION_TIMEOUT_S": "30"})
+    with stack:
+        stack.ensure(ALL_SERVICES, timeout_s=120)
+        session = open_session([stack.router_endpoint], timeout_s=10)
+        published: list[Scores] = []
+        sub = session.declare_subscriber(key_expr(stack.robot_id, Stream.SCORES),
+                                         lambda s: published.append(decode(s.payload.to_bytes(), Scores)))
+        try:
+            _, result, status = run_episode(session, stack.robot_id, timeout_s=300, world="procedural", seed=4,
+                                            max_steps=60)
+        finally:
+            sub.undeclare()
+            session.close()
+    answered = [m for m in published if m.episode_id == result.episode_id and m.scores]
+    assert answered and all(m.variant == "embedding" and not m.unscored for m in answered)
+    for message in answered:
+        pos = [s.pos for s in message.scores]
+        assert all(0.0 <= v <= 1.0 for v in pos) and sum(pos) == pytest.approx(1.0, abs=1e-6)
+    assert status["llm_requests"] == 0  # no language model was asked
