@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import json
 import logging
+import os
 import re
 import sys
 import time
@@ -153,7 +154,10 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
                     desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True)
     try:
         for m, pending in _iter_pending(methods, jobs, results):
+            # a request to the embedded model may queue behind others on 2 shared cores: a 30 s HTTP timeout
+            # would fail it, leave clusters unscored and make the episode depend on timing
             env = {"LFG_LOG_LEVEL": "WARNING", **scores_wait_env(scores_wait_s),
+                   "LFG_LLM_TIMEOUT_S": os.environ.get("LFG_LLM_TIMEOUT_S", str(max(30.0, scores_wait_s))),
                    "LFG_LLM_CACHE_PATH": str((out_dir / "llm-cache.sqlite").resolve()), **(extra_env or {}),
                    **m.env()}
             if houses_dir is not None and jobs[0].world == "gibson":
