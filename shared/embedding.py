@@ -91,7 +91,7 @@ class EmbeddingScorer:
         self.temperature = temperature
         self.cache_size = cache_size
         self._cache: OrderedDict[str, np.ndarray] = OrderedDict()
-        self._lock = threading.Lock()  # the planner and llm service may call from more than one thread
+        self._lock = threading.Lock()  # every call mutates the LRU cache; callers may be on any thread
         self.hits = 0
         self.misses = 0
         os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local folder: never ask a model hub
