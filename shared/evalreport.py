@@ -96,11 +96,11 @@ def mean_interval(values: Sequence[float], *, binary: bool = False,
     mean = float(data.mean())
     if binary and not np.all((data == 0.0) | (data == 1.0)):
         raise EvalReportError("not_binary", "binary=True needs values that are 0/1 or booleans")
-    if n == 1:
-        return Interval(mean, mean, mean)
-    if binary:
+    if binary:  # Wilson is defined from one episode on: 1 failure in 1 is [0, 79%], not [0, 0]
         low, high = _wilson(float(data.sum()), n)
         return Interval(mean, low, high)
+    if n == 1:  # no spread to estimate from one value (the success rate's interval shows how little 1 says)
+        return Interval(mean, mean, mean)
     half = float(stats.t.ppf(0.975, n - 1)) * float(data.std(ddof=1)) / math.sqrt(n)
     low, high = mean - half, mean + half
     unit = bool(np.all((data >= 0.0) & (data <= 1.0))) if clip_to_unit is None else clip_to_unit

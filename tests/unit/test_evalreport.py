@@ -83,9 +83,10 @@ def test_t_interval_is_clipped_to_unit_range_only_for_unit_values():
     assert mean_interval(spl_like, clip_to_unit=False).low == pytest.approx(unclipped[0])
 
 
-def test_single_value_has_a_degenerate_interval():
+def test_a_single_value_has_a_degenerate_t_interval_but_a_real_wilson_one():
     assert mean_interval([0.42]) == Interval(0.42, 0.42, 0.42)
-    assert mean_interval([True], binary=True) == Interval(1.0, 1.0, 1.0)
+    one_failure = mean_interval([False], binary=True)  # Wilson: one episode says little
+    assert one_failure.mean == 0.0 and one_failure.low == 0.0 and 0.75 < one_failure.high < 0.8
 
 
 def test_empty_values_raise():
