@@ -75,7 +75,6 @@ class EmbeddingScores:
     pos: list[float]
     neg: list[float]
     similarity: list[float]  # s(c): best cosine similarity of the goal with a label of c
-    encoded: int  # strings that were not in the cache
     latency_s: float
 
 
@@ -132,11 +131,10 @@ class EmbeddingScorer:
 
     def score(self, goal: str, clusters: Sequence[Sequence[str]]) -> EmbeddingScores:
         started = time.perf_counter()
-        misses_before = self.misses
         s = np.asarray(self.similarities(goal, clusters), dtype=np.float64)
         pos, neg = choice_probabilities(s, self.temperature)
         return EmbeddingScores([float(v) for v in pos], [float(v) for v in neg], [float(v) for v in s],
-                               self.misses - misses_before, time.perf_counter() - started)
+                               time.perf_counter() - started)
 
     def describe(self) -> dict[str, Any]:
         return {"model_dir": str(self.model_dir), "temperature": self.temperature, "cached_strings": len(self._cache),
@@ -154,10 +152,20 @@ def choice_probabilities(similarity: np.ndarray, temperature: float) -> tuple[np
 
 
 def resolve_model_dir(settings: "EmbeddingSettings") -> Path:
-    """The folder to load, checked without loading it: services call this while reading their configuration."""
+    """The folder to load, checked without loading it."""
     folder = settings.model_dir if settings.model_dir is not None else minilm_model_dir()
     check_model_dir(folder)
     return folder
+
+
+def checked_embedding_settings() -> "EmbeddingSettings":
+    """LFG_EMBEDDING_* read and the model folder checked, for a service's constructor: a bad value or a
+    missing model then fails as configuration, before the service joins the bus."""
+    from shared.config import EmbeddingSettings
+
+    settings = EmbeddingSettings()
+    resolve_model_dir(settings)
+    return settings
 
 
 def load_embedding_scorer(settings: "EmbeddingSettings") -> EmbeddingScorer:

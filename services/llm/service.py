@@ -27,8 +27,8 @@ from services.llm.cache import AnswerCache
 from services.llm.embedded import EmbeddedLlamaServer, EmbeddedModelError
 from services.llm.prompts import ClusterDescription, describe_clusters
 from services.llm.scorer import NEEDS_CHAT_MODEL, VARIANTS, ClusterScorer, SamplingSettings, SetScores
-from shared.config import EmbeddingSettings, LlmSettings
-from shared.embedding import load_embedding_scorer, resolve_model_dir
+from shared.config import LlmSettings
+from shared.embedding import checked_embedding_settings, load_embedding_scorer
 from shared.keys import ANY_ROBOT, LLM_USAGE, Stream
 from shared.messages import Clusters, ClusterScore, LlmUsage, LlmUsageQuery, Scores, decode, encode
 from shared.runner import ServiceContext, ServiceShell, ServiceStartError
@@ -65,10 +65,7 @@ class LlmService(ServiceShell):
 
     def __init__(self, settings: LlmSettings) -> None:
         self.settings = settings
-        # read at construction so a bad LFG_EMBEDDING_* value fails as configuration at start
-        self.embedding_settings = EmbeddingSettings() if settings.variant == "embedding" else None
-        if self.embedding_settings is not None:
-            resolve_model_dir(self.embedding_settings)
+        self.embedding_settings = checked_embedding_settings() if settings.variant == "embedding" else None
         self.robots: dict[str, _RobotQueue] = {}
         self.embedded: EmbeddedLlamaServer | None = None
         self.client: OpenAIChatClient | None = None

@@ -25,8 +25,8 @@ from services.planner.control import CollisionMonitor, GoalApproach, next_action
 from services.planner.pathing import DistanceField, PathingError, traversable_mask
 from services.planner.scoring import ScoringParams, choose_frontier, choose_frontier_toward_cluster
 from shared.actions import Action
-from shared.config import EmbeddingSettings, PlannerSettings
-from shared.embedding import EmbeddingScorer, load_embedding_scorer, resolve_model_dir
+from shared.config import PlannerSettings
+from shared.embedding import EmbeddingScorer, checked_embedding_settings, load_embedding_scorer
 from shared.geometry import UNKNOWN, GridSpec, Pose2D
 from shared.keys import Stream
 from shared.messages import (ActionCommand, Clusters, EpisodeStatus, Frontiers, GoalSighting, MapGrid, Scores,
@@ -108,10 +108,8 @@ class PlannerService(ServiceShell):
         self._full_turn_steps = int(np.ceil(360.0 / settings.turn_deg))
         self.decision_s: deque[float] = deque(maxlen=10_000)
         self.embedder: EmbeddingScorer | None = None
-        # read here, not in setup, so a bad LFG_EMBEDDING_* value fails as configuration at start
-        self.embedding_settings = EmbeddingSettings() if settings.local_embedding and self.uses_scores else None
-        if self.embedding_settings is not None:
-            resolve_model_dir(self.embedding_settings)
+        self.embedding_settings = checked_embedding_settings() if settings.local_embedding and self.uses_scores \
+            else None
 
     def setup(self, ctx: ServiceContext) -> None:
         self.ctx = ctx
