@@ -25,7 +25,7 @@ from tqdm import tqdm
 from shared.bus import open_session
 from shared.config import METHODS, method, scores_wait_env
 from shared.episode_client import EpisodeRecorder, run_episode
-from shared.stack import ALL_SERVICES, ROBOT_SERVICES, Stack
+from shared.stack import ROBOT_SERVICES, Stack, services_for
 
 log = logging.getLogger(__name__)
 
@@ -48,11 +48,12 @@ class EvalMethod:
 
     @property
     def services(self) -> tuple[str, ...]:
-        return ROBOT_SERVICES if self.name == "fbe" or self.name in ORACLES else ALL_SERVICES
+        return ROBOT_SERVICES if self.name in ORACLES else services_for(self.name)
 
     def env(self) -> dict[str, str]:
-        env = {"LFG_PLANNER_POLICY": "lfg"} if self.name in ORACLES else method(self.name).env()
-        if env.get("LFG_PLANNER_LOCAL_EMBEDDING") == "true":
+        chosen = None if self.name in ORACLES else method(self.name)
+        env = chosen.env() if chosen else {"LFG_PLANNER_POLICY": "lfg"}
+        if chosen and chosen.local_embedding:
             # hybrid is measured as it runs on the robot: it acts on its embedding scores and never waits for the LLM
             env["LFG_PLANNER_SCORES_WAIT_S"] = "0"
         if self.cluster_threshold_m is not None:

@@ -35,7 +35,7 @@ SERVICES = {  # name -> (module, shell class, settings class)
 
 @contextmanager
 def _environment(values: dict[str, str]) -> Iterator[None]:
-    """Settings are read from the environment once, at construction: set it for that moment only."""
+    """Settings are read from the environment at construction: set it for that moment only."""
     saved = {k: os.environ.get(k) for k in values}
     os.environ.update(values)
     try:
@@ -92,10 +92,10 @@ class InprocStack:
         module, shell_name, settings_type = SERVICES[name]
         env = {**self.env, "LFG_ROBOT_ID": self.robot_id, "LFG_ROUTER": self.router_endpoint,
                f"LFG_{name.upper()}_HTTP_PORT": str(self.http_ports[name])}
-        with _environment(env):
+        with _environment(env):  # constructors read settings too (the embedding model's, for one)
             bus = BusSettings()
             settings = settings_type()
-        shell = getattr(importlib.import_module(module), shell_name)(settings)
+            shell = getattr(importlib.import_module(module), shell_name)(settings)
         runner = ServiceRunner(shell, bus, settings.http_port)
         running = _Running(runner, threading.Thread())
 

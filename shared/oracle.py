@@ -52,7 +52,6 @@ class OracleScorer:
         self._world: World | None = None
         self._lock = threading.Lock()
         self._seq = 0
-        self.published = 0
         self._publisher = session.declare_publisher(key_expr(robot, Stream.SCORES),
                                                     congestion_control=Stream.SCORES.value.congestion_control)
         self._sub = session.declare_subscriber(key_expr(robot, Stream.CLUSTERS), self._on_clusters)
@@ -79,7 +78,6 @@ class OracleScorer:
                             scores=[ClusterScore(key=c.key, pos=float(p), neg=float(1.0 - p) if self.negatives else 0.0)
                                     for c, p in zip(clusters.clusters, pos)])
             self._publisher.put(encode(scores))
-            self.published += 1
 
     def close(self) -> None:
         self._sub.undeclare()

@@ -147,3 +147,15 @@ def test_hybrid_llm_scores_replace_or_blend_with_embedding_scores():
     assert combined_scores(llm, local, 1.0) == llm
     assert combined_scores(llm, local, 0.5) == pytest.approx((0.6, 0.3))
     assert combined_scores(llm, local, 0.0) == local
+
+
+def test_an_inproc_stack_gives_its_embedding_settings_to_the_planner(tmp_path):
+    from shared.inproc import InprocStack
+
+    stack = InprocStack("t-inproc-embedding", {"LFG_PLANNER_POLICY": "lfg", "LFG_PLANNER_LOCAL_EMBEDDING": "true",
+                                               "LFG_EMBEDDING_MODEL_DIR": str(tmp_path / "nowhere")})
+    try:
+        with pytest.raises(EmbeddingModelError, match="nowhere"):
+            stack.ensure(("planner",), timeout_s=30)
+    finally:
+        stack.stop()
