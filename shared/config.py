@@ -18,6 +18,9 @@ from shared.keys import validate_chunk
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_PORTS = {"sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105}
+# Generated episodes start this far (geodesic metres) from the goal. Below about 5 m the goal is
+# usually in view within a turn or two, so the search, and any heuristic for it, hardly matters.
+EPISODE_GEODESIC_RANGE_M = (5.0, 30.0)
 
 
 class _Settings(BaseSettings):
@@ -76,6 +79,17 @@ class SimSettings(_Settings):
     realtime_rate_hz: float = Field(10.0, gt=0, le=200)
     action_timeout_s: float = Field(5.0, gt=0, description="lockstep: resend the frame if no action came")
     max_resends: int = Field(6, ge=0, description="lockstep: give the episode up after this many resends")
+    episode_min_geodesic_m: float = Field(EPISODE_GEODESIC_RANGE_M[0], gt=0,
+                                          description="generated episodes: shortest start-to-goal geodesic")
+    episode_max_geodesic_m: float = Field(EPISODE_GEODESIC_RANGE_M[1], gt=0,
+                                          description="generated episodes: longest start-to-goal geodesic")
+
+    @model_validator(mode="after")
+    def _geodesic_range_ordered(self) -> "SimSettings":
+        if self.episode_min_geodesic_m > self.episode_max_geodesic_m:
+            raise ValueError(f"LFG_SIM_EPISODE_MIN_GEODESIC_M ({self.episode_min_geodesic_m}) exceeds "
+                             f"LFG_SIM_EPISODE_MAX_GEODESIC_M ({self.episode_max_geodesic_m})")
+        return self
 
 
 class PerceptionSettings(_Settings):

@@ -19,12 +19,12 @@ from scipy.spatial import cKDTree
 
 from services.sim.house import EpisodeSpec
 from services.sim.world import NO_ROOM, World
+from shared.config import EPISODE_GEODESIC_RANGE_M
 from shared.geometry import Pose2D
 
 GOAL_CATEGORIES = ("chair", "couch", "potted plant", "bed", "toilet", "tv")
 SUCCESS_RADIUS_M = 1.0
-MIN_GEODESIC_M = 1.5
-MAX_GEODESIC_M = 30.0
+MIN_GEODESIC_M, MAX_GEODESIC_M = EPISODE_GEODESIC_RANGE_M
 
 
 class EpisodeError(ValueError):

@@ -40,9 +40,9 @@ class HouseGenerationError(ValueError):
 class GeneratorParams:
     """Knobs of the generator; lengths in metres."""
 
-    footprint_long_range_m: tuple[float, float] = (9.0, 16.0)
-    footprint_short_range_m: tuple[float, float] = (7.0, 12.0)
-    room_count_range: tuple[int, int] = (5, 9)
+    footprint_long_range_m: tuple[float, float] = (12.0, 20.0)
+    footprint_short_range_m: tuple[float, float] = (9.0, 14.0)
+    room_count_range: tuple[int, int] = (6, 12)
     room_area_per_room_range_m2: tuple[float, float] = (12.0, 22.0)
     min_room_side_m: float = 2.5
     hallway_probability: float = 0.4
@@ -71,6 +71,11 @@ class GeneratorParams:
     type_swap_area_ratio: float = 1.5
     narrow_room_side_m: float = 3.2
 
+    def __post_init__(self) -> None:
+        most = 1 + len(REQUIRED_ROOM_TYPES) + sum(cap for _, cap in EXTRA_ROOM_TYPES.values())  # 1: a hallway
+        if self.room_count_range[1] > most:
+            raise ValueError(f"room_count_range {self.room_count_range}: the room types allow {most} rooms at most")
+
 
 # ----------------------------------------------------------------------------------------------------
 # Room statistics
@@ -81,7 +86,7 @@ ROOM_SIZE_RANK = {"living room": 14.0, "dining room": 7.0, "kitchen": 6.0, "bedr
 ROOM_SIZE_RANK_NOISE = 1.3
 REQUIRED_ROOM_TYPES = ("living room", "kitchen", "bathroom", "bedroom")
 # (weight, how many extra rooms of this type at most) for rooms beyond the required four.
-EXTRA_ROOM_TYPES = {"bedroom": (3.0, 2), "bathroom": (1.3, 1), "dining room": (1.6, 1), "office": (1.2, 1),
+EXTRA_ROOM_TYPES = {"bedroom": (3.0, 3), "bathroom": (1.3, 2), "dining room": (1.6, 1), "office": (1.2, 1),
                     "laundry room": (0.7, 1)}
 # Cost of walking through a room when doors are chosen: cheap rooms become hubs, dear ones leaves.
 DOOR_PASS_COST = {"hallway": 0.0, "living room": 1.0, "dining room": 1.2, "kitchen": 1.6, "office": 2.5,

@@ -137,7 +137,8 @@ class SimService(ServiceShell):
                 base_id = f"{house_name}-{spec.episode_id}"
             else:
                 spec = generate_episode(world, seed=episode_seed(request.seed, request.episode_index),
-                                        episode_id=base_id)
+                                        episode_id=base_id, min_geodesic_m=self.settings.episode_min_geodesic_m,
+                                        max_geodesic_m=self.settings.episode_max_geodesic_m)
             check_episode(world, spec)
         except EpisodeRequestError:
             raise

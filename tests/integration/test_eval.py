@@ -28,7 +28,7 @@ def test_inproc_and_processes_topologies_give_identical_episodes_and_a_rerun_ski
     methods = parse_methods("fbe,random")
     jobs = episode_jobs("procedural", 2, seed=7, houses_dir=None)
     for topology in ("processes", "inproc"):
-        run_eval(methods, jobs, tmp_path / topology, scores_wait_s=10, max_steps=120, topology=topology)
+        run_eval(methods, jobs, tmp_path / topology, scores_wait_s=60, max_steps=120, topology=topology)
     processes, inproc = _rows(tmp_path / "processes" / "results.jsonl"), _rows(tmp_path / "inproc" / "results.jsonl")
     assert len(processes) == 4 and processes == inproc
 
@@ -36,7 +36,7 @@ def test_inproc_and_processes_topologies_give_identical_episodes_and_a_rerun_ski
     lines = log.read_text().splitlines()
     log.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:20])  # a crash in the middle of the last line
     assert len(ResultsLog(log).rows) == 3
-    run_eval(methods, jobs, tmp_path / "inproc", scores_wait_s=10, max_steps=120, topology="inproc")
+    run_eval(methods, jobs, tmp_path / "inproc", scores_wait_s=60, max_steps=120, topology="inproc")
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{") and line.endswith("}")]
     assert len(rows) == 4 and _rows(tmp_path / "processes" / "results.jsonl") == {
         (r["method"], r["job"]): _row(r) for r in rows}

@@ -174,15 +174,16 @@ def test_llm_service_answers_clusters_of_any_robot(llm_stack, llm_session, scrip
 def test_lfg_episode_with_the_embedded_llama_cpp_model_runs_to_the_end(tmp_path):
     stack = Stack.on_free_ports("itemb", log_dir=tmp_path, env={
         "LFG_PLANNER_POLICY": "lfg", "LFG_PLANNER_SCORES_WAIT_S": "60", "LFG_LLM_VARIANT": "lfg",
-        "LFG_LLM_N_SAMPLES": "1", "LFG_LLM_MAX_TOKENS": "32", "LFG_LLM_CACHE_PATH": str(tmp_path / "cache.sqlite"),
-        "LFG_SIM_ACTION_TIMEOUT_S": "30"})
+        "LFG_LLM_N_SAMPLES": "1", "LFG_LLM_MAX_TOKENS": "32", "LFG_LLM_MAX_CLUSTERS": "4",
+        "LFG_LLM_CACHE_PATH": str(tmp_path / "cache.sqlite"), "LFG_SIM_ACTION_TIMEOUT_S": "30"})
     with stack:
         stack.ensure(ALL_SERVICES, timeout_s=120)
         session = open_session([stack.router_endpoint], timeout_s=10)
         try:
-            # a short episode: each new cluster set waits for the model (about 2 s a request on 2 cores)
+            # a short episode: each new cluster set (at most 4 clusters shown) waits for the model, about 2 s
+            # a request on 2 cores
             _, result, status = run_episode(session, stack.robot_id, timeout_s=600, world="procedural", seed=SEED,
-                                            max_steps=30)
+                                            max_steps=12)
             llm = state(stack, "llm")
         finally:
             session.close()

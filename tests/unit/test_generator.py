@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from services.sim.generator import GOAL_CATEGORIES, generate_house
+from services.sim.generator import GOAL_CATEGORIES, GeneratorParams, generate_house
 from services.sim.house import House, house_to_dict, points_in_polygon, validate_house
 from services.sim.house import wall_segments
 from services.sim.house_plot import draw_house
@@ -46,24 +46,32 @@ def test_name_defaults_to_the_seed_and_can_be_set():
     assert generate_house(2, name="kitchen-test").name == "kitchen-test"
 
 
-def test_every_house_validates_and_has_five_to_nine_rooms(houses):
+def test_every_house_validates_and_has_a_room_count_in_range(houses):
+    lo, hi = GeneratorParams().room_count_range
     for house in houses:
         validate_house(house)
-        assert 5 <= len(house.rooms) <= 9, house.name
+        assert lo <= len(house.rooms) <= hi, house.name
+
+
+def test_room_count_beyond_the_room_types_is_refused():
+    with pytest.raises(ValueError, match="allow 13 rooms at most"):
+        GeneratorParams(room_count_range=(6, 14))
 
 
 def test_every_house_has_the_core_room_types(houses):
     for house in houses:
         types = Counter(r.type for r in house.rooms)
         assert types["living room"] == 1 and types["kitchen"] == 1, house.name
-        assert 1 <= types["bathroom"] <= 2 and 1 <= types["bedroom"] <= 3, house.name
+        assert 1 <= types["bathroom"] <= 3 and 1 <= types["bedroom"] <= 4, house.name
 
 
 def test_rooms_tile_a_footprint_of_realistic_size(houses):
     for house in houses:
         xmin, ymin, xmax, ymax = house.bounds()
         long_m, short_m = max(xmax - xmin, ymax - ymin), min(xmax - xmin, ymax - ymin)
-        assert 9.0 <= long_m <= 16.0 and 7.0 <= short_m <= 12.0, house.name
+        (long_lo, long_hi), (short_lo, short_hi) = GeneratorParams().footprint_long_range_m, (
+            GeneratorParams().footprint_short_range_m)
+        assert long_lo <= long_m <= long_hi and short_lo <= short_m <= short_hi, house.name
         assert sum(r.area_m2 for r in house.rooms) == pytest.approx((xmax - xmin) * (ymax - ymin))
         rects = np.array([[*r.vertices().min(axis=0), *r.vertices().max(axis=0)] for r in house.rooms])
         for i in range(len(rects)):
@@ -132,9 +140,10 @@ def test_every_bathroom_has_a_toilet_and_every_bedroom_a_bed(houses):
 
 
 def test_couch_and_tv_live_mostly_in_living_rooms(houses):
-    for category in ("couch", "tv"):
+    # a house has one living room and up to four bedrooms, some with a tv, so tvs are less one-sided
+    for category, share in (("couch", 0.7), ("tv", 0.5)):
         rooms = [h.room(o.room).type for h in houses for o in h.objects if o.category == category]
-        assert Counter(rooms)["living room"] / len(rooms) >= 0.7, category
+        assert Counter(rooms)["living room"] / len(rooms) >= share, category
 
 
 def test_chairs_and_plants_live_in_their_typical_rooms(houses):
