@@ -6,13 +6,15 @@ import math
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from services.sim.episodes import (
-    GOAL_CATEGORIES, SUCCESS_RADIUS_M, EpisodeError, EpisodeTruth, check_episode, generate_episode,
+    GOAL_CATEGORIES, MAX_GEODESIC_M, MIN_GEODESIC_M, SUCCESS_RADIUS_M, EpisodeError, EpisodeTruth, check_episode, generate_episode,
     goal_distance_field, soft_spl, spl, success_cells,
 )
 from services.sim.house import EpisodeSpec
 from services.sim.world import FLOOR_ID, WALL_ID, World, WorldObject, make_world
+from shared.config import SimSettings
 from shared.geometry import GridSpec, Pose2D
 
 CELL_M = 0.05
@@ -92,7 +94,7 @@ def test_generated_episode_is_deterministic_per_seed_and_within_bounds():
     for episode in starts:
         pose = Pose2D(*episode.start, episode.heading_rad)
         assert world.is_navigable_point(*episode.start)
-        assert 1.5 <= truth.geodesic_to_goal(pose) <= 30.0
+        assert MIN_GEODESIC_M <= truth.geodesic_to_goal(pose) <= MAX_GEODESIC_M
         assert not truth.is_success(pose)
         assert -math.pi <= episode.heading_rad < math.pi
         check_episode(world, episode)
@@ -104,6 +106,12 @@ def test_generated_episode_respects_the_geodesic_bounds():
     for seed in range(5):
         episode = generate_episode(world, seed=seed, episode_id="near", min_geodesic_m=2.0, max_geodesic_m=3.0)
         assert 2.0 <= truth.geodesic_to_goal(Pose2D(*episode.start, 0.0)) <= 3.0
+
+
+def test_sim_settings_refuse_a_geodesic_range_that_is_upside_down():
+    assert SimSettings().episode_min_geodesic_m == MIN_GEODESIC_M
+    with pytest.raises(ValidationError, match="LFG_SIM_EPISODE_MIN_GEODESIC_M"):
+        SimSettings(episode_min_geodesic_m=8.0, episode_max_geodesic_m=6.0)
 
 
 def test_world_without_any_goal_category_has_no_valid_episode():
