@@ -11,6 +11,9 @@ cheapest spanning tree of the adjacency graph (bathrooms and bedrooms prefer to 
 furniture is placed against walls by per-type recipes, keeping door approaches, a central area and
 a robot-sized path to every door and object free (checked on a 5 cm raster per room).
 
+Houses are 12-20 by 9-14 m with 6-12 rooms. In the first, smaller houses (9-16 by 7-12 m, 5-9 rooms)
+nearest-frontier exploration found 99% of the goals, which left semantic guidance nothing to win.
+
 Layout coordinates are integer ticks of 5 cm, so rooms that share a wall share its coordinates
 exactly; room polygons also carry the T-junction vertices of neighbouring walls, so every shared
 wall piece is an edge of both rooms.
