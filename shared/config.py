@@ -18,8 +18,9 @@ from shared.keys import validate_chunk
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_PORTS = {"sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105}
-# Generated episodes start this far (geodesic metres) from the goal. Below about 5 m the goal is
-# usually in view within a turn or two, so the search, and any heuristic for it, hardly matters.
+# Generated episodes start this far (geodesic metres) from the goal. With starts from 1.5 m, the
+# ground-truth oracle gained nothing over FBE on the Gibson episodes that began under 5 m away
+# (68 of 100), and 13 points of success on the others: near starts leave no search to guide.
 EPISODE_GEODESIC_RANGE_M = (5.0, 30.0)
 
 
