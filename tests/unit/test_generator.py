@@ -66,11 +66,11 @@ def test_every_house_has_the_core_room_types(houses):
 
 
 def test_rooms_tile_a_footprint_of_realistic_size(houses):
+    params = GeneratorParams()
     for house in houses:
         xmin, ymin, xmax, ymax = house.bounds()
         long_m, short_m = max(xmax - xmin, ymax - ymin), min(xmax - xmin, ymax - ymin)
-        (long_lo, long_hi), (short_lo, short_hi) = GeneratorParams().footprint_long_range_m, (
-            GeneratorParams().footprint_short_range_m)
+        (long_lo, long_hi), (short_lo, short_hi) = params.footprint_long_range_m, params.footprint_short_range_m
         assert long_lo <= long_m <= long_hi and short_lo <= short_m <= short_hi, house.name
         assert sum(r.area_m2 for r in house.rooms) == pytest.approx((xmax - xmin) * (ymax - ymin))
         rects = np.array([[*r.vertices().min(axis=0), *r.vertices().max(axis=0)] for r in house.rooms])
