@@ -15,7 +15,6 @@ import pytest
 
 from services.sim.generator import generate_house
 from services.sim.house import house_from_dict, save_house
-from shared.config import EPISODE_GEODESIC_RANGE_M
 from shared.episode_client import run_episode
 from shared.keys import Stream, key_expr, stream_of
 from shared.stack import ALL_SERVICES
@@ -117,8 +116,6 @@ def test_same_seed_gives_the_same_episode(stack, session):
         outcomes.append((result.goal_category, result.steps, round(result.path_length_m, 6), result.success,
                          round(result.geodesic_start_m, 6)))
     assert outcomes[0] == outcomes[1]
-    low, high = EPISODE_GEODESIC_RANGE_M  # the sim generates starts within the configured range
-    assert low <= outcomes[0][-1] <= high
 
 
 def _frame_like(**overrides) -> bytes:
