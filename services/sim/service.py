@@ -173,7 +173,7 @@ class SimService(ServiceShell):
         elapsed = time.perf_counter() - started
         self.render_seconds.observe(elapsed)
         self.render_s_total += elapsed
-        visible = np.unique(frame.semantic)
+        visible = np.flatnonzero(np.bincount(frame.semantic.ravel()))  # ids are >= 0; np.unique sorts: slower
         labels = {int(i): ep.world.instances[int(i)].category for i in visible if i > 0}
         self.ctx.publish(Stream.FRAME, Frame, episode_id=ep.episode_id, frame_id=ep.frame_id, step=ep.step,
                          pose=WirePose.of(ep.pose), camera=CameraInfo.of(self.camera), rgb=frame.rgb,

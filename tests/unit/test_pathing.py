@@ -13,6 +13,7 @@ from services.planner.pathing import (
     DistanceField,
     NoTraversableStartError,
     UnreachableTargetError,
+    _coarsen_min,
     traversable_mask,
 )
 from shared.geometry import GridSpec, Pose2D
@@ -234,3 +235,14 @@ def test_clearance_cost_on_a_coarse_field_still_keeps_off_obstacles():
     plain_coarse = field_for(occupancy, spec, 30, 10, max_exact_cells=2000)
     assert _clearance_along(coarse.path_to(30, 110), occupancy) > \
         _clearance_along(plain_coarse.path_to(30, 110), occupancy)
+
+
+@pytest.mark.parametrize("block", [2, 3])
+def test_coarsening_takes_each_tiles_cheapest_cell_and_pads_ragged_edges_with_inf(block: int) -> None:
+    rng = np.random.default_rng(block)
+    costs = np.where(rng.random((11, 8)) < 0.6, 1.0 + rng.random((11, 8)), np.inf)
+    coarse = _coarsen_min(costs, block)
+    assert coarse.shape == (math.ceil(11 / block), math.ceil(8 / block))
+    for row, col in np.ndindex(coarse.shape):
+        tile = costs[row * block:(row + 1) * block, col * block:(col + 1) * block]
+        assert coarse[row, col] == tile.min()
