@@ -175,7 +175,6 @@ class DistanceField:
         # far fewer than a fine copy of the crop would hold.
         self._block_distance_m = cumulative * (block * spec.cell_m)
         self._traversable = local_traversable
-        self._local_start = (self.start_cell[0] - row0, self.start_cell[1] - col0)
 
     @property
     def crop_shape(self) -> tuple[int, int]:
@@ -192,7 +191,8 @@ class DistanceField:
         rows, cols = rows[inside], cols[inside]
         block = self.block_cells
         distance = np.where(self._traversable[rows, cols], self._block_distance_m[rows // block, cols // block], np.inf)
-        distance[(rows == self._local_start[0]) & (cols == self._local_start[1])] = 0.0
+        start_row, start_col = self.start_cell[0] - self.crop_origin[0], self.start_cell[1] - self.crop_origin[1]
+        distance[(rows == start_row) & (cols == start_col)] = 0.0
         out = np.full(inside.shape, np.inf)
         out[inside] = distance
         return out
