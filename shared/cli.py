@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import os
+import sqlite3
 import sys
 import time
 from pathlib import Path
@@ -183,6 +184,21 @@ def _cmd_eval_speed(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_llm_bias(args: argparse.Namespace) -> int:
+    from services.llm.cache import position_profile
+
+    path = Path(args.cache)
+    path = path / "llm-cache.sqlite" if path.is_dir() else path
+    try:
+        profile = position_profile(path, max_clusters=args.max_clusters)
+    except (FileNotFoundError, sqlite3.Error) as exc:
+        print(f"lfg llm-bias: {exc}", file=sys.stderr)
+        return 2
+    for line in profile:
+        print(json.dumps(line), flush=True)
+    return 0
+
+
 def _parse_report_source(spec: str) -> tuple[Path, dict[str, str]]:
     """FOLDER or FOLDER:OLD=NEW[,OLD=NEW...]; a folder stands for its results.jsonl."""
     folder, _, renames = spec.partition(":")
@@ -291,6 +307,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval-speed", help="episodes per minute per method and topology of finished evals")
     p.add_argument("dirs", nargs="+", help="eval output folders (each with a results.jsonl)")
     p.set_defaults(fn=_cmd_eval_speed)
+
+    p = sub.add_parser("llm-bias", help="mean pos and neg of cached answers by the place a cluster had in the prompt")
+    p.add_argument("cache", help="an answer cache (.sqlite) or an eval folder holding llm-cache.sqlite")
+    p.add_argument("--max-clusters", type=int, default=6, help="pool larger sets into this size")
+    p.set_defaults(fn=_cmd_llm_bias)
 
     p = sub.add_parser("eval-report", help="one report from the results of several evals (e.g. a sweep run apart)")
     p.add_argument("sources", nargs="+", metavar="FOLDER[:OLD=NEW,...]",

@@ -186,10 +186,17 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
             "llm_tokens_per_episode": float(np.mean(_numbers(group, "llm_tokens"))),
             "llm_cache_hits_per_episode": float(np.mean(_numbers(group, "llm_cache_hits", default=0.0))),
             "wall_s_per_episode": float(np.mean(_numbers(group, "wall_s"))),
+            **_turn_backs(group),
             "houses": len({str(_field(r, "house", i)) for i, r in enumerate(group)}),
             "cluster_threshold_m": _threshold_of(method, group),
         }
     return summary
+
+
+def _turn_backs(rows: Sequence[dict]) -> dict[str, float | int | None]:
+    """Mean turn-backs over the rows that record them (results written before they were counted do not)."""
+    counts = [float(row["turn_backs"]) for row in rows if row.get("turn_backs") is not None]
+    return {"turn_backs_per_episode": float(np.mean(counts)) if counts else None, "turn_backs_episodes": len(counts)}
 
 
 def _episode_key(row: dict, index: int) -> tuple[str, str, int]:
@@ -309,10 +316,10 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Methods", ""]
         lines += _table(
             ["Method", "Episodes", "Success (%)", "SPL (%)", "Soft SPL (%)", "DTG (m)", "LLM req/ep", "tokens/ep",
-             "cached sets/ep", "Paper HM3D success / SPL", *delta_header],
+             "cached sets/ep", "turn-backs/ep", "Paper HM3D success / SPL", *delta_header],
             [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]), _percent(s["soft_spl"]),
               _metres(s["dtg_m"]), f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}",
-              _cached(s), _paper(m, "success", "spl"), *delta(m)]
+              _cached(s), _turn_backs_text(s), _paper(m, "success", "spl"), *delta(m)]
              for m in main_methods for s in [summary[m]]])
         lines.append("")
 
@@ -322,10 +329,10 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Ablations", ""]
         lines += _table(
             ["Method", "Episodes", "Success (%)", "SPL (%)", "LLM req/ep", "tokens/ep", "cached sets/ep",
-             "Paper HM3D success (%)", *delta_header],
+             "turn-backs/ep", "Paper HM3D success (%)", *delta_header],
             [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]),
               f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}", _cached(s),
-              _paper(m, "success"), *delta(m)]
+              _turn_backs_text(s), _paper(m, "success"), *delta(m)]
              for m in ablations for s in [summary[m]]])
         lines.append("")
 
@@ -346,7 +353,9 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines.append("")
 
     lines += [("cached sets/ep: cluster sets per episode answered from the LLM cache that all episodes share "
-               "(no request sent)."), ""]
+               "(no request sent). turn-backs/ep: how often the planner gave up a frontier target it had not "
+               "reached for one behind the robot (a heuristic changing its mind; older results do not count "
+               "them, and where only some episodes do, their number is in brackets)."), ""]
     if "hybrid" in summary or any(m.startswith("hybrid@") for m in summary):
         lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
                    "count from the first step and the LLM's replace them when they come, so its episodes depend "
@@ -361,6 +370,13 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
 
 def _cached(s: dict) -> str:
     return f"{s.get('llm_cache_hits_per_episode', 0.0):.1f}"
+
+
+def _turn_backs_text(s: dict) -> str:
+    mean, counted = s.get("turn_backs_per_episode"), s.get("turn_backs_episodes", 0)
+    if mean is None:
+        return _MISSING
+    return f"{mean:.1f}" if counted == s["episodes"] else f"{mean:.1f} ({counted})"
 
 
 def _threshold_text(threshold: float | None) -> str:

@@ -86,3 +86,39 @@ class AnswerCache:
             with self._lock:
                 self._db.close()
             self._db = None
+
+
+def position_profile(path: Path, max_clusters: int = 6) -> list[dict[str, Any]]:
+    """Mean pos and neg by the place a cluster had in the prompt, per variant and set size.
+
+    A model that reads the labels has no reason to favour a place in the list (clusters are listed
+    alphabetically by their labels), so a profile that climbs or falls along the list shows answers
+    driven by position, not meaning. Sets of more than max_clusters are pooled into the last size.
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"no answer cache at {path}")
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        rows = db.execute("SELECT variant, answer FROM answers ORDER BY variant").fetchall()
+    finally:
+        db.close()
+    sums: dict[tuple[str, int], dict[str, Any]] = {}
+    for variant, text in rows:
+        answer = json.loads(text)
+        pos, neg = answer.get("pos") or [], answer.get("neg") or []
+        if len(pos) < 2 or len(neg) != len(pos):
+            continue
+        size = min(len(pos), max_clusters)
+        entry = sums.setdefault((variant, size), {"sets": 0, "pos": [[] for _ in range(size)],
+                                                  "neg": [[] for _ in range(size)]})
+        entry["sets"] += 1
+        for place, (p, n) in enumerate(zip(pos, neg)):
+            place = min(place, size - 1)
+            if p is not None:
+                entry["pos"][place].append(float(p))
+            if n is not None:
+                entry["neg"][place].append(float(n))
+    return [{"variant": variant, "clusters": size, "sets": entry["sets"],
+             "pos_by_place": [round(sum(v) / len(v), 3) if v else None for v in entry["pos"]],
+             "neg_by_place": [round(sum(v) / len(v), 3) if v else None for v in entry["neg"]]}
+            for (variant, size), entry in sorted(sums.items())]

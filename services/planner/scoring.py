@@ -10,6 +10,7 @@ neg = NaN, counted as 0), argmax h is the nearest frontier: plain frontier-based
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,6 +153,25 @@ def choose_frontier_toward_cluster(
     return FrontierChoice(index=index, target_cell=(int(target_cells[index, 0]), int(target_cells[index, 1])),
                           dist_m=float(frontier_dist[index]), cluster_index=named, h=h,
                           frontier_dist_m=frontier_dist, target_cells=target_cells)
+
+
+TURN_BACK_MIN_SHIFT_M = 1.0  # a target moved less than this is the same place, refined
+
+
+def turns_back(x_m: float, y_m: float, old_target: tuple[float, float], new_target: tuple[float, float],
+               reached_m: float) -> bool:
+    """Whether the robot at (x_m, y_m) gave up an unreached target for one on the other side of it.
+
+    It measures the dithering a heuristic that keeps changing its mind causes (replanning every step,
+    tau = 1): FBE's nearest frontier seldom jumps behind the robot, while language scores that change as
+    clusters are re-scored can send it back and forth across a house.
+    """
+    old_dx, old_dy = old_target[0] - x_m, old_target[1] - y_m
+    if math.hypot(old_dx, old_dy) <= reached_m:
+        return False
+    if math.hypot(new_target[0] - old_target[0], new_target[1] - old_target[1]) < TURN_BACK_MIN_SHIFT_M:
+        return False
+    return old_dx * (new_target[0] - x_m) + old_dy * (new_target[1] - y_m) < 0.0
 
 
 def _frontier_targets(frontier_cells: list[np.ndarray], field: DistanceField) -> tuple[np.ndarray, np.ndarray]:

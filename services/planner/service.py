@@ -24,7 +24,7 @@ from prometheus_client import Counter, Histogram
 
 from services.planner.control import REACHED_M, CollisionMonitor, GoalApproach, next_action
 from services.planner.pathing import DistanceField, PathingError, traversable_mask
-from services.planner.scoring import ScoringParams, choose_frontier, choose_frontier_toward_cluster
+from services.planner.scoring import ScoringParams, choose_frontier, choose_frontier_toward_cluster, turns_back
 from shared.actions import Action
 from shared.config import PlannerSettings
 from shared.embedding import EmbeddingScorer, checked_embedding_settings, load_embedding_scorer
@@ -76,6 +76,7 @@ class EpisodePlan:
     scan_turns: int = 0
     last_subgoal: dict[str, Any] = field(default_factory=dict)
     last_explore_target: tuple[float, float] | None = None  # survives the recovery turns in between
+    turn_backs: int = 0  # unreached targets given up for one behind the robot (scoring.turns_back)
     scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> llm service's (pos, neg)
     local_scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> on-robot embedding
     locally_scored_sets: set[str] = field(default_factory=set)
@@ -136,6 +137,9 @@ class PlannerService(ServiceShell):
         self.tight_plans = Counter("lfg_planner_tight_plans_total",
                                    "Frontier choices made on the tight map (no safety margin) because the "
                                    "inflated one left no frontier reachable", registry=ctx.registry)
+        self.turn_backs_total = Counter("lfg_planner_turn_backs_total",
+                                        "Unreached frontier targets given up for one behind the robot",
+                                        registry=ctx.registry)
         self.scores_wait_timeouts = Counter("lfg_planner_scores_wait_timeouts_total",
                                             "Steps decided without the scores they waited for",
                                             registry=ctx.registry)
@@ -291,6 +295,13 @@ class PlannerService(ServiceShell):
         if slot.goal is not None:
             plan.goal_points = np.asarray(slot.goal.points_xy, dtype=np.float64)
         action, subgoal = self._choose(slot, pose, full_spec)
+        if subgoal["mode"] == "explore":
+            target = (subgoal["target_x_m"], subgoal["target_y_m"])
+            if plan.last_explore_target is not None and turns_back(
+                    pose.x_m, pose.y_m, plan.last_explore_target, target, self.settings.target_reached_m):
+                plan.turn_backs += 1
+                self.turn_backs_total.inc()
+            plan.last_explore_target = target
         elapsed = time.perf_counter() - started
         self.decide_seconds.observe(elapsed)
         self.decision_s.append(elapsed)
@@ -313,10 +324,9 @@ class PlannerService(ServiceShell):
         publish(Stream.ACTION, ActionCommand, action=action, **common)
         publish(Stream.SUBGOAL, Subgoal, **subgoal, **common)
         publish(Stream.STATUS, EpisodeStatus, steps=plan.steps, path_length_m=plan.path_length_m,
-                outcome=plan.outcome, llm_requests=plan.llm_requests, llm_tokens=plan.llm_tokens, **common)
+                outcome=plan.outcome, llm_requests=plan.llm_requests, llm_tokens=plan.llm_tokens,
+                turn_backs=plan.turn_backs, **common)
         plan.last_subgoal = subgoal
-        if subgoal["mode"] == "explore":
-            plan.last_explore_target = (subgoal["target_x_m"], subgoal["target_y_m"])
 
     def _choose(self, slot: _StepInputs, pose: Pose2D, full_spec: GridSpec) -> tuple[Action, dict[str, Any]]:
         """The paper's loop body: goal in the map -> approach it; else argmax h(f) over frontiers."""

@@ -11,7 +11,8 @@ from shared.evalreport import write_report
 
 pytestmark = pytest.mark.integration
 
-FIELDS = ("method", "job", "house", "goal", "success", "spl", "soft_spl", "dtg_m", "steps", "path_length_m")
+FIELDS = ("method", "job", "house", "goal", "success", "spl", "soft_spl", "dtg_m", "steps", "path_length_m",
+          "turn_backs")
 
 
 def _row(r: dict) -> tuple:

@@ -164,6 +164,20 @@ def test_summarise_means_order_and_houses():
         assert lfg[figure]["low"] <= lfg[figure]["mean"] <= lfg[figure]["high"]
 
 
+def test_turn_backs_are_averaged_over_the_episodes_that_count_them():
+    rows = [make_row("lfg", "h", 0, True, turn_backs=3), make_row("lfg", "h", 1, True, turn_backs=0),
+            make_row("lfg", "h", 2, False), make_row("fbe", "h", 0, True)]  # older rows lack the count
+    summary = summarise(rows)
+    assert summary["lfg"]["turn_backs_per_episode"] == pytest.approx(1.5)
+    assert summary["lfg"]["turn_backs_episodes"] == 2
+    assert summary["fbe"]["turn_backs_per_episode"] is None
+    markdown = markdown_summary(summary, title="t")
+    assert "| 1.5 (2) |" in _line_of(markdown, "Methods", "lfg")  # 2 of its 3 episodes counted
+    assert "| — |" in _line_of(markdown, "Methods", "fbe")
+    complete = summarise([make_row("fbe", "h", i, True, turn_backs=i) for i in range(3)])
+    assert "| 1.0 |" in _line_of(markdown_summary(complete, title="t"), "Methods", "fbe")
+
+
 def test_summarise_dtg_interval_is_not_clipped_to_one():
     rows = [make_row("fbe", "h1", i, False, dtg_m=d) for i, d in enumerate([0.1, 0.9, 0.95, 0.2])]
     dtg = summarise(rows)["fbe"]["dtg_m"]

@@ -16,6 +16,7 @@ from services.planner.scoring import (
     choose_frontier_toward_cluster,
     frontier_score,
     frontier_scores,
+    turns_back,
 )
 from shared.geometry import GridSpec, Pose2D
 
@@ -188,3 +189,19 @@ def test_greedy_without_a_named_cluster_is_plain_frontier_exploration():
     for pos in (np.array([np.nan]), np.array([0.0])):
         choice = choose_frontier_toward_cluster([near, far], field, spec, centers, pos)
         assert choice.index == 0 and choice.cluster_index == -1
+
+
+@pytest.mark.parametrize("old, new, expected", [
+    ((3.0, 0.0), (-2.0, 0.0), True),   # gave up the target ahead for one behind
+    ((3.0, 0.0), (0.5, 3.0), False),   # beside, not behind: the dot product is positive
+    ((3.0, 0.0), (5.0, 1.0), False),   # further on the same side
+    ((0.3, 0.0), (-2.0, 0.0), False),  # the old target was reached (within 0.5 m): moving on is not a turn-back
+])
+def test_turns_back_only_for_an_unreached_target_given_up_for_one_behind_the_robot(old, new, expected):
+    assert turns_back(0.0, 0.0, old, new, reached_m=0.5) is expected
+
+
+def test_a_target_that_shifts_less_than_a_metre_is_the_same_place():
+    # the frontier's nearest cell can slide past the robot's side as it moves: not a change of mind
+    assert not turns_back(0.0, 0.0, (0.6, 0.0), (-0.3, 0.0), reached_m=0.5)
+    assert turns_back(0.0, 0.0, (0.6, 0.0), (-0.5, 0.0), reached_m=0.5)

@@ -1,0 +1,44 @@
+"""The answer cache's position profile (services/llm/cache.py) and its command, `lfg llm-bias`."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from services.llm.cache import AnswerCache, cache_key, position_profile
+from shared.cli import main
+
+
+def _fill(path, answers: list[tuple[str, list, list]]) -> None:
+    cache = AnswerCache(path)
+    for i, (variant, pos, neg) in enumerate(answers):
+        cache.put(cache_key(i=i), {"pos": pos, "neg": neg}, goal="bed", variant=variant, model="m",
+                  clusters=[f"c{j}" for j in range(len(pos))])
+    cache.close()
+
+
+def test_profile_averages_each_place_per_variant_and_set_size_and_pools_large_sets(tmp_path):
+    path = tmp_path / "llm-cache.sqlite"
+    _fill(path, [("lfg", [0.0, 1.0], [0.5, 0.5]), ("lfg", [0.2, None], [0.1, 0.3]),
+                 ("lfg", [0.1, 0.2, 0.3, 0.4], [0.0, 0.0, 0.0, 1.0]),  # pooled: place 3 = mean(0.3, 0.4)
+                 ("no-cot", [0.5, 0.5, 0.0], [0.0, 0.0, 1.0]),
+                 ("lfg", [None], [None]), ("greedy", [1.0, 0.0], [])])  # too small / no neg: left out
+    profile = {(p["variant"], p["clusters"]): p for p in position_profile(path, max_clusters=3)}
+    assert set(profile) == {("lfg", 2), ("lfg", 3), ("no-cot", 3)}
+    two = profile["lfg", 2]
+    assert two["sets"] == 2
+    assert two["pos_by_place"] == [pytest.approx(0.1), pytest.approx(1.0)]  # None is a missing sample
+    assert two["neg_by_place"] == [pytest.approx(0.3), pytest.approx(0.4)]
+    assert profile["lfg", 3]["pos_by_place"] == [pytest.approx(0.1), pytest.approx(0.2), pytest.approx(0.35)]
+    assert profile["lfg", 3]["neg_by_place"][2] == pytest.approx(0.5)
+
+
+def test_llm_bias_command_reads_an_eval_folder_and_names_a_missing_cache(tmp_path, capsys):
+    _fill(tmp_path / "llm-cache.sqlite", [("lfg", [0.0, 1.0], [1.0, 0.0])])
+    assert main(["llm-bias", str(tmp_path)]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert lines == [{"variant": "lfg", "clusters": 2, "sets": 1, "pos_by_place": [0.0, 1.0],
+                      "neg_by_place": [1.0, 0.0]}]
+    assert main(["llm-bias", str(tmp_path / "nowhere.sqlite")]) == 2
+    assert "no answer cache" in capsys.readouterr().err
