@@ -353,9 +353,9 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines.append("")
 
     lines += [("cached sets/ep: cluster sets per episode answered from the LLM cache that all episodes share "
-               "(no request sent). turn-backs/ep: how often the planner gave up a frontier target it had not "
-               "reached for one behind the robot (a heuristic changing its mind; older results do not count "
-               "them, and where only some episodes do, their number is in brackets)."), ""]
+               "(no request sent). turn-backs/ep: how often the planner left a frontier target it had not reached "
+               "for one behind the robot (the frontier was cleared from afar, or the heuristic changed its mind; "
+               "older results do not count them, and where only some episodes do, their number is in brackets)."), ""]
     if "hybrid" in summary or any(m.startswith("hybrid@") for m in summary):
         lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
                    "count from the first step and the LLM's replace them when they come, so its episodes depend "

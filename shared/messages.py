@@ -423,7 +423,7 @@ class EpisodeStatus(Message):
     outcome: Literal["running", "stopped_at_goal", "stopped_nothing_left", "stopped_unreachable"]
     llm_requests: NonNegInt = 0  # what the scores this planner used in this episode cost
     llm_tokens: NonNegInt = 0
-    turn_backs: NonNegInt = 0  # unreached targets given up for one behind the robot: dithering
+    turn_backs: NonNegInt = 0  # unreached frontier targets left for one behind the robot
 
 
 class EpisodeResult(Message):

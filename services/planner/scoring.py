@@ -160,11 +160,12 @@ TURN_BACK_MIN_SHIFT_M = 1.0  # a target moved less than this is the same place, 
 
 def turns_back(x_m: float, y_m: float, old_target: tuple[float, float], new_target: tuple[float, float],
                reached_m: float) -> bool:
-    """Whether the robot at (x_m, y_m) gave up an unreached target for one on the other side of it.
+    """Whether the robot at (x_m, y_m) left an unreached target for one on the other side of it.
 
-    It measures the dithering a heuristic that keeps changing its mind causes (replanning every step,
-    tau = 1): FBE's nearest frontier seldom jumps behind the robot, while language scores that change as
-    clusters are re-scored can send it back and forth across a house.
+    With replanning at every step (tau = 1) that happens when the frontier it drove at is cleared from a
+    distance and the next lies behind (FBE does it too), or when the heuristic changes its mind, as
+    language scores may when clusters are re-scored; comparing methods on the same episodes shows the
+    second.
     """
     old_dx, old_dy = old_target[0] - x_m, old_target[1] - y_m
     if math.hypot(old_dx, old_dy) <= reached_m:

@@ -76,7 +76,7 @@ class EpisodePlan:
     scan_turns: int = 0
     last_subgoal: dict[str, Any] = field(default_factory=dict)
     last_explore_target: tuple[float, float] | None = None  # survives the recovery turns in between
-    turn_backs: int = 0  # unreached targets given up for one behind the robot (scoring.turns_back)
+    turn_backs: int = 0  # unreached targets left for one behind the robot (scoring.turns_back)
     scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> llm service's (pos, neg)
     local_scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> on-robot embedding
     locally_scored_sets: set[str] = field(default_factory=set)
@@ -138,7 +138,7 @@ class PlannerService(ServiceShell):
                                    "Frontier choices made on the tight map (no safety margin) because the "
                                    "inflated one left no frontier reachable", registry=ctx.registry)
         self.turn_backs_total = Counter("lfg_planner_turn_backs_total",
-                                        "Unreached frontier targets given up for one behind the robot",
+                                        "Unreached frontier targets left for one behind the robot",
                                         registry=ctx.registry)
         self.scores_wait_timeouts = Counter("lfg_planner_scores_wait_timeouts_total",
                                             "Steps decided without the scores they waited for",
