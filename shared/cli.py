@@ -191,7 +191,7 @@ def _cmd_llm_bias(args: argparse.Namespace) -> int:
     path = path / "llm-cache.sqlite" if path.is_dir() else path
     try:
         profile = position_profile(path, max_clusters=args.max_clusters)
-    except (FileNotFoundError, sqlite3.Error) as exc:
+    except (FileNotFoundError, ValueError, sqlite3.Error) as exc:
         print(f"lfg llm-bias: {exc}", file=sys.stderr)
         return 2
     for line in profile:

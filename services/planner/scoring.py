@@ -21,6 +21,7 @@ from shared.geometry import GridSpec
 W_POS = 300.0  # paper, "Instantiating LFG"
 W_NEG = 150.0
 DELTA_M = 2.0
+TURN_BACK_MIN_SHIFT_M = 1.0  # a target moved less than this is the same place, refined
 
 
 class ScoringInputError(ValueError):
@@ -153,9 +154,6 @@ def choose_frontier_toward_cluster(
     return FrontierChoice(index=index, target_cell=(int(target_cells[index, 0]), int(target_cells[index, 1])),
                           dist_m=float(frontier_dist[index]), cluster_index=named, h=h,
                           frontier_dist_m=frontier_dist, target_cells=target_cells)
-
-
-TURN_BACK_MIN_SHIFT_M = 1.0  # a target moved less than this is the same place, refined
 
 
 def turns_back(x_m: float, y_m: float, old_target: tuple[float, float], new_target: tuple[float, float],

@@ -42,3 +42,5 @@ def test_llm_bias_command_reads_an_eval_folder_and_names_a_missing_cache(tmp_pat
                       "neg_by_place": [1.0, 0.0]}]
     assert main(["llm-bias", str(tmp_path / "nowhere.sqlite")]) == 2
     assert "no answer cache" in capsys.readouterr().err
+    assert main(["llm-bias", str(tmp_path), "--max-clusters", "0"]) == 2
+    assert "at least 1" in capsys.readouterr().err
