@@ -211,7 +211,7 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                        "path_length_m": result.path_length_m, "geodesic_start_m": result.geodesic_start_m,
                        "end_reason": result.end_reason, "llm_requests": status.get("llm_requests", 0),
                        "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
-                       "turn_backs": status.get("turn_backs", 0),
+                       "turn_backs": status.get("turn_backs"),  # None: the planner's status never came
                        "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed, "topology": topology,
                        "cluster_threshold_m": m.cluster_threshold_m}
                 results.append(row)

@@ -94,7 +94,7 @@ def position_profile(path: Path, max_clusters: int = 6) -> list[dict[str, Any]]:
     A model that reads the labels has no reason to favour a place in the list (clusters are listed
     alphabetically by their labels), so a profile that climbs or falls along the list shows answers
     driven by position, not meaning. Larger sets count as max_clusters, their later places pooled into
-    the last one.
+    the last one; single-cluster sets and answers without both lists are left out.
     """
     if max_clusters < 1:
         raise ValueError(f"max_clusters must be at least 1, got {max_clusters}")

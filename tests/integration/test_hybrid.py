@@ -24,6 +24,7 @@ from tests.integration.probes import metric
 pytestmark = pytest.mark.integration
 
 LLM_DELAY_S = 1.5
+DELIVERY_S = 0.5  # a published score reaches the planner's /scores well within this
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +84,11 @@ def test_embedding_scores_come_at_once_and_llm_scores_replace_them(hybrid_stack)
     llm_scores = {s.key: (s.pos, s.neg) for _, m in published if m.episode_id == result.episode_id
                   for s in m.scores}
     assert llm_scores, "no LLM scores arrived during the episode"
-    final = {row["key"]: row for row in episode[-1][1]["clusters"]}
+    # the model keeps answering queued sets after the episode: a key scored (again) just before the last
+    # snapshot may not have reached the planner by then, so only keys settled well before it are compared
+    final_s, final_snapshot = episode[-1]
+    unsettled = {s.key for t, m in published if t > final_s - DELIVERY_S for s in m.scores}
+    final = {row["key"]: row for row in final_snapshot["clusters"] if row["key"] not in unsettled}
     replaced = [key for key in llm_scores if key in final]
     assert replaced
     for key in replaced:
