@@ -134,7 +134,8 @@ class MappingSettings(_Settings):
 SCORES_WAIT_MARGIN_S = 10.0  # beyond a planner's scores wait, before the sim resends the frame
 
 PlannerPolicy = Literal["fbe", "lfg", "greedy"]
-LlmVariant = Literal["lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding"]
+LlmVariant = Literal["lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding",
+                     "lfg-rotated"]
 
 
 @dataclass(frozen=True)
@@ -166,6 +167,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("random", "lfg", "random"),
     Method("logprobs", "lfg", "logprobs"),
     Method("embedding", "lfg", "embedding"),
+    Method("lfg-rotated", "lfg", "lfg-rotated"),
     # embedding scores on the robot at once; the LLM's polled scores replace them when they come
     Method("hybrid", "lfg", "lfg", local_embedding=True),
 )}

@@ -13,7 +13,7 @@ import math
 import re
 import unicodedata
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Any
 
@@ -145,6 +145,17 @@ def _reasoning(before_answer: str) -> str:
 
 # ----------------------------------------------------------------------------------------------
 # Scores
+
+
+def unrotated(reply: ParsedReply, shift: int, n_clusters: int) -> ParsedReply:
+    """The reply to a list shown rotated by `shift` places, with its numbers put back in the usual order.
+
+    Place k (1-based) of the rotated list holds cluster ((k - 1 + shift) mod n) + 1.
+    """
+    if shift == 0 or n_clusters == 0:
+        return reply
+    chosen = frozenset((number - 1 + shift) % n_clusters + 1 for number in reply.chosen if 1 <= number <= n_clusters)
+    return replace(reply, chosen=chosen)
 
 
 def poll_fractions(replies: Sequence[ParsedReply], n_clusters: int) -> list[float]:

@@ -11,6 +11,9 @@
 - ``random``: scores drawn from a generator seeded by (seed, goal, cluster), no model at all.
 - ``embedding``: a sentence-embedding model's similarity of the goal to each cluster's labels,
   mapped to poll-like fractions (shared/embedding.py); milliseconds per set, never cached.
+- ``lfg-rotated``: lfg, but sample i lists the clusters rotated by i places, so that every cluster
+  takes every place about equally often. Small models vote by place in the list (`lfg llm-bias`
+  shows it); rotating spreads that bias evenly over the clusters instead of always on the same ones.
 
 A prompt whose samples all failed or none kept the answer format leaves every cluster unscored,
 so the planner falls back to FBE for them. Only complete answers go to the cache.
@@ -28,7 +31,7 @@ import numpy as np
 
 from services.llm.backends import ChatReply, ChatRequest, LlmError, OpenAIChatClient
 from services.llm.cache import AnswerCache, cache_key
-from services.llm.parsing import ParsedReply, parse_reply, poll_fractions, yes_probability
+from services.llm.parsing import ParsedReply, parse_reply, poll_fractions, unrotated, yes_probability
 from services.llm.prompts import PROMPT_VERSION, ClusterDescription, Polarity, polling_messages, yes_no_messages
 from shared.embedding import EmbeddingScorer
 
@@ -43,6 +46,7 @@ class VariantSpec:
     polarities: tuple[Polarity, ...] = ()
     chain_of_thought: bool = True
     samples: int | None = None  # None: the configured n_s
+    rotate: bool = False  # sample i shows the clusters rotated by i places (see lfg-rotated)
 
 
 VARIANTS: dict[str, VariantSpec] = {
@@ -54,6 +58,7 @@ VARIANTS: dict[str, VariantSpec] = {
     "logprobs": VariantSpec("logprobs"),
     "random": VariantSpec("random"),
     "embedding": VariantSpec("embedding"),
+    "lfg-rotated": VariantSpec("poll", ("positive", "negative"), rotate=True),
 }
 NEEDS_CHAT_MODEL = ("poll", "logprobs")
 
@@ -192,10 +197,12 @@ class ClusterScorer:
         s = self.sampling
         n = len(clusters)
         max_tokens = s.max_tokens if self.spec.chain_of_thought else NO_COT_MAX_TOKENS
+        shifts = [i % n if self.spec.rotate else 0 for i in range(self._samples())]
         jobs = []
         for p_index, polarity in enumerate(self.spec.polarities):
-            messages = polling_messages(goal, clusters, polarity, chain_of_thought=self.spec.chain_of_thought)
-            for i in range(self._samples()):
+            for i, shift in enumerate(shifts):
+                shown = clusters[shift:] + clusters[:shift]
+                messages = polling_messages(goal, shown, polarity, chain_of_thought=self.spec.chain_of_thought)
                 # one request per sample, each with its own seed: repeatable, and servers without `n` work
                 jobs.append(self._ask(ChatRequest(messages, max_tokens=max_tokens, temperature=s.temperature,
                                                   seed=s.seed + 1000 * p_index + i), on_reply))
@@ -205,7 +212,7 @@ class ClusterScorer:
         fractions: dict[str, list[float] | None] = {}
         for p_index, polarity in enumerate(self.spec.polarities):
             parsed: list[ParsedReply] = []
-            for reply in replies[p_index * per_polarity:(p_index + 1) * per_polarity]:
+            for reply, shift in zip(replies[p_index * per_polarity:(p_index + 1) * per_polarity], shifts):
                 if isinstance(reply, LlmError):
                     result.complete = False
                     continue
@@ -214,8 +221,9 @@ class ClusterScorer:
                 text = reply.texts[0] if reply.texts else ""
                 one = parse_reply(text, n)
                 self.count_reply(one.status.value)
-                parsed.append(one)
-                if one.usable and one.reasoning and len(result.reasonings) < s.reasonings_kept:
+                parsed.append(unrotated(one, shift, n))
+                # a reasoning's "cluster 2" means the second one shown: keep only those shown in the usual order
+                if one.usable and one.reasoning and shift == 0 and len(result.reasonings) < s.reasonings_kept:
                     result.reasonings.append(f"{polarity}: {one.reasoning[:REASONING_CHARS]}")
             usable = any(p.usable for p in parsed)
             fractions[polarity] = poll_fractions(parsed, n) if usable else None

@@ -13,6 +13,7 @@ from services.llm.parsing import (
     ReplyStatus,
     parse_reply,
     poll_fractions,
+    unrotated,
     yes_probability,
 )
 
@@ -200,6 +201,27 @@ def test_parsing_never_raises_on_odd_text(junk: str) -> None:
 def test_a_bad_cluster_count_is_a_caller_error() -> None:
     with pytest.raises(ValueError):
         parse_reply("Answer: 1", -1)
+
+
+# --- unrotated ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("shift", "named", "expected"), [
+    (0, {1, 3}, {1, 3}),
+    (1, {1}, {2}),       # shown 2, 3, 4, 1: place 1 is cluster 2
+    (1, {4}, {1}),       # and place 4 wraps round to cluster 1
+    (3, {1, 2}, {4, 1}),
+])
+def test_unrotated_maps_places_of_a_rotated_list_back_to_clusters(shift, named, expected):
+    reply = ParsedReply(frozenset(named), ReplyStatus.OK, "why")
+    back = unrotated(reply, shift, 4)
+    assert back.chosen == frozenset(expected)
+    assert (back.status, back.reasoning) == (reply.status, reply.reasoning)
+
+
+def test_unrotated_drops_nothing_it_cannot_place_and_keeps_out_of_range_numbers_out():
+    reply = ParsedReply(frozenset({2}), ReplyStatus.OUT_OF_RANGE, "", dropped=(9,))
+    assert unrotated(reply, 2, 3).chosen == frozenset({1}) and unrotated(reply, 2, 3).dropped == (9,)
 
 
 # --- poll_fractions -----------------------------------------------------------------------------

@@ -91,6 +91,34 @@ def test_no_cot_variant_asks_for_a_short_answer_without_reasoning(server):
     assert "Reasoning" not in server.requests[0]["messages"][2]["content"]
 
 
+def _listed(messages: list[dict[str, str]]) -> list[str]:
+    """The cluster texts of the real question, in the order shown."""
+    lines = messages[-1]["content"].splitlines()
+    return [line.split(". ", 1)[1] for line in lines if line[:1].isdigit() and ". " in line]
+
+
+def test_rotated_lfg_spreads_a_vote_for_the_first_place_over_every_cluster(server):
+    server.script = Script(reply="Answer: 1")  # a model that only ever picks the first-listed cluster
+    assert _score(server, "lfg", n_samples=3).pos == [1.0, 0.0, 0.0]
+    server.requests.clear()
+    rotated = _score(server, "lfg-rotated", n_samples=3)
+    assert rotated.pos == pytest.approx([1 / 3] * 3) and rotated.neg == pytest.approx([1 / 3] * 3)
+    shown = [_listed(r["messages"])[0] for r in server.requests if "avoid" not in r["messages"][-1]["content"]]
+    assert sorted(shown) == ["bathtub, sink", "bed, dresser", "couch, tv"]  # each cluster shown first once
+
+
+def test_rotated_lfg_keeps_votes_that_follow_the_labels(server):
+    def by_label(messages: list[dict[str, str]]) -> str:
+        wanted = "bed, dresser" if "avoid" in messages[-1]["content"] else "bathtub, sink"
+        return f"Reasoning: it is there.\nAnswer: {_listed(messages).index(wanted) + 1}"
+    server.script = Script(reply=by_label)
+    plain, rotated = _score(server, "lfg", n_samples=3), _score(server, "lfg-rotated", n_samples=3)
+    assert plain.pos == rotated.pos == [1.0, 0.0, 0.0]
+    assert plain.neg == rotated.neg == [0.0, 1.0, 0.0]
+    # a kept reasoning numbers the clusters as they were shown: only unrotated samples supply them
+    assert len(rotated.reasonings) == 2 and len(plain.reasonings) == 3
+
+
 @pytest.mark.parametrize("reply", ["Answer: 99", "Answer: all of them", "", "I would look in the bathroom."])
 def test_a_model_that_never_keeps_the_format_leaves_the_set_unscored(server, reply):
     server.script = Script(reply=reply)
@@ -141,7 +169,8 @@ def test_cache_answers_the_same_set_again_without_asking_even_after_a_restart(se
 
 
 def test_every_variant_of_the_paper_is_known():
-    assert set(VARIANTS) == {"lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding"}
+    assert set(VARIANTS) == {"lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding",
+                             "lfg-rotated"}
     with pytest.raises(ValueError, match="unknown variant"):
         ClusterScorer("oracle", None, "none")
     with pytest.raises(ValueError, match="needs a language model"):
