@@ -58,7 +58,7 @@ eval-gibson: $(STAMP)
 # their own so they can run for days beside the rest (each rerun resumes: results.jsonl and the answer cache
 # persist). The prompt cache makes SmolLM2 about 2.2x faster (30 s per lfg cluster set instead of 67 s)
 # at the price of exact repeatability of a fresh run. `make eval-report` merges every folder into one report.
-LLM_EVAL_METHODS ?= greedy,ask,logprobs,no-cot,only-positive,lfg
+LLM_EVAL_METHODS ?= greedy,ask,logprobs,no-cot,only-positive,lfg,lfg-rotated
 LLM_EPISODES ?= 100
 eval-llm: $(STAMP)
 	LFG_LLM_EMBEDDED_CACHE_PROMPT=true $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world procedural \

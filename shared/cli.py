@@ -323,7 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")
     p.add_argument("--methods", default="fbe,lfg,oracle",
                    help="comma separated: fbe, lfg, greedy, only-positive, no-cot, ask, random, logprobs, embedding, "
-                        "hybrid, lfg-rotated, oracle, oracle-positive; NAME@Xm runs it at cluster threshold X m (e.g. lfg@6m)")
+                        "hybrid, lfg-rotated, oracle, oracle-positive; NAME@Xm runs it at cluster threshold X m "
+                        "(e.g. lfg@6m)")
     p.add_argument("--world", choices=["procedural", "gibson", "file"], default="procedural")
     p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
     p.add_argument("--episodes", type=int, default=20)
