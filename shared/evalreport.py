@@ -22,6 +22,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
 
+from shared.config import PlannerSettings
+
 log = logging.getLogger(__name__)
 
 # The paper's HM3D ObjectNav results (percent). A different simulator and scene set from ours, so they are
@@ -44,6 +46,8 @@ _Z95 = float(stats.norm.ppf(0.975))
 _RUN_TOKEN = re.compile(r"~[0-9a-fA-F]+$")
 _THRESHOLD_SUFFIX = re.compile(r"@([0-9]+(?:\.[0-9]+)?)m?$")
 _MISSING = "—"
+_W_POS = float(PlannerSettings.model_fields["w_pos"].default)
+_W_NEG = float(PlannerSettings.model_fields["w_neg"].default)
 
 
 class EvalReportError(ValueError):
@@ -187,6 +191,7 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
             "llm_cache_hits_per_episode": float(np.mean(_numbers(group, "llm_cache_hits", default=0.0))),
             "wall_s_per_episode": float(np.mean(_numbers(group, "wall_s"))),
             **_turn_backs(group),
+            **score_auc(group),
             "houses": len({str(_field(r, "house", i)) for i, r in enumerate(group)}),
             "cluster_threshold_m": _threshold_of(method, group),
         }
@@ -197,6 +202,42 @@ def _turn_backs(rows: Sequence[dict]) -> dict[str, float | int | None]:
     """Mean turn-backs over the rows that record them (results written before they were counted do not)."""
     counts = [float(row["turn_backs"]) for row in rows if row.get("turn_backs") is not None]
     return {"turn_backs_per_episode": float(np.mean(counts)) if counts else None, "turn_backs_episodes": len(counts)}
+
+
+def ranking_auc(truth: Sequence[float], score: Sequence[float]) -> float | None:
+    """The chance that a relevant cluster outscores an irrelevant one (ties count half): 0.5 is a scorer
+    that knows nothing, 1 the oracle. None when either kind of cluster is missing."""
+    relevant = np.asarray(truth, dtype=np.float64) > 0.5
+    n_relevant = int(relevant.sum())
+    n_other = relevant.size - n_relevant
+    if n_relevant == 0 or n_other == 0:
+        return None
+    ranks = stats.rankdata(np.asarray(score, dtype=np.float64))
+    return float((ranks[relevant].sum() - n_relevant * (n_relevant + 1) / 2) / (n_relevant * n_other))
+
+
+def score_auc(rows: Sequence[dict], resamples: int = 1000, seed: int = 0) -> dict[str, Any]:
+    """How well the planner's ranking of the scored clusters (w_pos pos - w_neg neg) agrees with the ground
+    truth, pooled over the episodes with a percentile bootstrap over episodes (their clusters are not
+    independent). None where no row carries a score audit (no scorer, or results older than the audit)."""
+    audits = [np.asarray(row["score_audit"], dtype=np.float64).reshape(-1, 3) for row in rows
+              if row.get("score_audit")]
+    clusters = sum(len(a) for a in audits)
+    auc = _pooled_auc(audits)
+    if auc is None:
+        return {"score_auc": None, "audited_clusters": clusters}
+    rng = np.random.default_rng(seed)
+    draws = [_pooled_auc([audits[i] for i in rng.integers(0, len(audits), len(audits))]) for _ in range(resamples)]
+    draws = [d for d in draws if d is not None]
+    low, high = np.percentile(draws, [2.5, 97.5]) if draws else (auc, auc)
+    return {"score_auc": Interval(auc, float(low), float(high)).as_dict(), "audited_clusters": clusters}
+
+
+def _pooled_auc(audits: Sequence[np.ndarray]) -> float | None:
+    if not audits:
+        return None
+    pooled = np.concatenate(audits)
+    return ranking_auc(pooled[:, 0], _W_POS * pooled[:, 1] - _W_NEG * pooled[:, 2])
 
 
 def _episode_key(row: dict, index: int) -> tuple[str, str, int]:
@@ -316,10 +357,10 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Methods", ""]
         lines += _table(
             ["Method", "Episodes", "Success (%)", "SPL (%)", "Soft SPL (%)", "DTG (m)", "LLM req/ep", "tokens/ep",
-             "cached sets/ep", "turn-backs/ep", "Paper HM3D success / SPL", *delta_header],
+             "cached sets/ep", "turn-backs/ep", "score AUC", "Paper HM3D success / SPL", *delta_header],
             [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]), _percent(s["soft_spl"]),
               _metres(s["dtg_m"]), f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}",
-              _cached(s), _turn_backs_text(s), _paper(m, "success", "spl"), *delta(m)]
+              _cached(s), _turn_backs_text(s), _auc_text(s), _paper(m, "success", "spl"), *delta(m)]
              for m in main_methods for s in [summary[m]]])
         lines.append("")
 
@@ -329,10 +370,10 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Ablations", ""]
         lines += _table(
             ["Method", "Episodes", "Success (%)", "SPL (%)", "LLM req/ep", "tokens/ep", "cached sets/ep",
-             "turn-backs/ep", "Paper HM3D success (%)", *delta_header],
+             "turn-backs/ep", "score AUC", "Paper HM3D success (%)", *delta_header],
             [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]),
               f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}", _cached(s),
-              _turn_backs_text(s), _paper(m, "success"), *delta(m)]
+              _turn_backs_text(s), _auc_text(s), _paper(m, "success"), *delta(m)]
              for m in ablations for s in [summary[m]]])
         lines.append("")
 
@@ -345,17 +386,20 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Cluster threshold sweep", ""]
         lines += _table(
             ["Method", "Threshold (m)", "Episodes", "Success (%)", "SPL (%)", "Soft SPL (%)", "DTG (m)",
-             "LLM req/ep", *delta_header],
+             "LLM req/ep", "score AUC", *delta_header],
             [[m, _threshold_text(s.get("cluster_threshold_m")), str(s["episodes"]), _percent(s["success"]),
               _percent(s["spl"]), _percent(s["soft_spl"]), _metres(s["dtg_m"]),
-              f"{s['llm_requests_per_episode']:.1f}", *delta(m)]
+              f"{s['llm_requests_per_episode']:.1f}", _auc_text(s), *delta(m)]
              for m in sweep for s in [summary[m]]])
         lines.append("")
 
     lines += [("cached sets/ep: cluster sets per episode answered from the LLM cache that all episodes share "
                "(no request sent). turn-backs/ep: how often the planner left a frontier target it had not reached "
                "for one behind the robot (the frontier was cleared from afar, or the heuristic changed its mind; "
-               "older results do not count them, and where only some episodes do, their number is in brackets)."), ""]
+               "older results do not count them, and where only some episodes do, their number is in brackets). "
+               "score AUC: the chance that the planner ranks a cluster in a goal's room or within 3 m of a goal "
+               "(the oracle's truth) above one that is not, over every cluster scored (0.5: the scores know "
+               "nothing, 1: the oracle), with a bootstrap interval over episodes."), ""]
     if "hybrid" in summary or any(m.startswith("hybrid@") for m in summary):
         lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
                    "count from the first step and the LLM's replace them when they come, so its episodes depend "
@@ -377,6 +421,11 @@ def _turn_backs_text(s: dict) -> str:
     if mean is None:
         return _MISSING
     return f"{mean:.1f}" if counted == s["episodes"] else f"{mean:.1f} ({counted})"
+
+
+def _auc_text(s: dict) -> str:
+    auc = s.get("score_auc")
+    return _MISSING if auc is None else f"{auc['mean']:.2f} [{auc['low']:.2f}, {auc['high']:.2f}]"
 
 
 def _threshold_text(threshold: float | None) -> str:

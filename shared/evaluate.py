@@ -47,6 +47,11 @@ class EvalMethod:
     cluster_threshold_m: float | None
 
     @property
+    def scored(self) -> bool:
+        """Whether cluster scores go over the bus (an LLM, embedding or random scorer, or the oracle)."""
+        return self.name in ORACLES or method(self.name).variant is not None
+
+    @property
     def services(self) -> tuple[str, ...]:
         return ROBOT_SERVICES if self.name in ORACLES else services_for(self.name)
 
@@ -183,12 +188,16 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
     with stack:
         stack.ensure(m.services, timeout_s=120)
         session = open_session([stack.router_endpoint], timeout_s=30)
-        oracle = None
+        oracle = audit = None
         try:
             if m.name in ORACLES:
                 from shared.oracle import OracleScorer
 
                 oracle = OracleScorer(session, stack.robot_id, negatives=m.name == ORACLE)
+            if m.scored:
+                from shared.oracle import ScoreAudit
+
+                audit = ScoreAudit(session, stack.robot_id)
             for job in pending:
                 if oracle is not None:
                     oracle.prepare(_world_of(job, houses_dir))
@@ -204,6 +213,8 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                     recorder.draw(out_dir / "trajectories" / f"{name}.png",
                                   title=f"{m.label} {result.house} goal={result.goal_category} "
                                         f"success={result.success} spl={result.spl:.2f}")
+                audited = (audit.take(_world_of(job, houses_dir), result.episode_id, result.goal_category)
+                           if audit is not None else None)
                 row = {"method": m.label, "job": job.key, "world": job.world, "house": result.house,
                        "episode_id": result.episode_id, "episode_index": job.episode_index,
                        "goal": result.goal_category, "success": result.success, "spl": result.spl,
@@ -213,13 +224,15 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                        "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
                        "turn_backs": status.get("turn_backs"),  # None: the planner's status never came
                        "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed, "topology": topology,
-                       "cluster_threshold_m": m.cluster_threshold_m}
+                       "cluster_threshold_m": m.cluster_threshold_m,
+                       "score_audit": audited}  # [truth, pos, neg] per scored cluster; None: nothing scores
                 results.append(row)
                 progress.update(1)
                 progress.set_postfix_str(_running_success(results.rows))
         finally:
-            if oracle is not None:
-                oracle.close()
+            for listener in (oracle, audit):
+                if listener is not None:
+                    listener.close()
             session.close()
 
 

@@ -1,10 +1,14 @@
 """The oracle upper bound of the benchmark: cluster scores read off the simulator's ground truth.
 
-Only `lfg eval --methods oracle` uses it; no method the robot runs may. A cluster is a good place
+Only the benchmark (`lfg eval`) uses it; no method the robot runs may. A cluster is a good place
 to search (pos = 1, neg = 0) when its centre lies in a room that holds a goal instance, or within
 `radius_m` of one (the Gibson maps have no rooms); every other cluster gets pos = 0, neg = 1
 (`oracle`) or neg = 0 (`oracle-positive`, which never steers the robot away from a place). It
 answers on the bus exactly as the LLM service does, so the planner cannot tell the difference.
+
+`ScoreAudit` uses the same truth the other way round: it listens to the scores any method's scorer
+publishes and pairs each cluster's last score with its truth, so the benchmark can say how much a
+scorer knows (the report's score AUC), apart from how the planner turned that into a path.
 """
 
 from __future__ import annotations
@@ -82,3 +86,56 @@ class OracleScorer:
     def close(self) -> None:
         self._sub.undeclare()
         self._publisher.undeclare()
+
+
+class ScoreAudit:
+    """Pairs every cluster a method's scorer scored with the ground truth, for the benchmark's report only.
+
+    It only listens: clusters (for their centres) and scores (the last per cluster key) of each episode.
+    `take` is called when the episode has ended, so late scores of that episode are not counted.
+    """
+
+    def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M) -> None:
+        self.radius_m = radius_m
+        self._lock = threading.Lock()
+        self._centres: dict[str, dict[str, tuple[float, float]]] = {}  # episode -> key -> centre
+        self._scores: dict[str, dict[str, tuple[float, float]]] = {}   # episode -> key -> (pos, neg)
+        self._subs = [session.declare_subscriber(key_expr(robot, Stream.CLUSTERS), self._on_clusters),
+                      session.declare_subscriber(key_expr(robot, Stream.SCORES), self._on_scores)]
+
+    def _on_clusters(self, sample: zenoh.Sample) -> None:
+        try:
+            clusters = decode(sample.payload.to_bytes(), Clusters)
+        except DecodeError:
+            return
+        with self._lock:
+            centres = self._centres.setdefault(clusters.episode_id, {})
+            for c in clusters.clusters:
+                centres[c.key] = (c.center_x_m, c.center_y_m)
+
+    def _on_scores(self, sample: zenoh.Sample) -> None:
+        try:
+            scores = decode(sample.payload.to_bytes(), Scores)
+        except DecodeError:
+            return
+        with self._lock:
+            latest = self._scores.setdefault(scores.episode_id, {})
+            for score in scores.scores:
+                latest[score.key] = (score.pos, score.neg)
+
+    def take(self, world: World, episode_id: str, goal: str) -> list[list[float]]:
+        """[truth, pos, neg] per scored cluster of the episode (truth 1: in a goal's room or near a goal)."""
+        with self._lock:
+            centres = self._centres.pop(episode_id, {})
+            scored = self._scores.pop(episode_id, {})
+            self._centres.clear()  # what is left came late from episodes already taken
+            self._scores.clear()
+        keys = sorted(k for k in scored if k in centres)
+        if not keys:
+            return []
+        truth = oracle_scores(world, goal, np.array([centres[k] for k in keys]), self.radius_m)
+        return [[float(t), round(scored[k][0], 4), round(scored[k][1], 4)] for t, k in zip(truth, keys)]
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()

@@ -46,3 +46,17 @@ def test_inproc_and_processes_topologies_give_identical_episodes_and_a_rerun_ski
     assert report["episodes"] == 4 and set(report["methods"]) == {"fbe", "random"}
     for name in ("summary.json", "summary.md", "summary.png"):
         assert (tmp_path / "processes" / name).stat().st_size > 0
+
+
+def test_the_score_audit_pairs_what_the_oracle_published_with_the_truth_it_came_from(tmp_path):
+    # the oracle publishes pos = truth, so an audit that pairs scores with the wrong cluster, world or goal shows
+    jobs = episode_jobs("procedural", 1, seed=3, houses_dir=None)
+    run_eval(parse_methods("fbe,oracle"), jobs, tmp_path, scores_wait_s=30, max_steps=150, topology="inproc")
+    rows = {r["method"]: r for r in map(json.loads, (tmp_path / "results.jsonl").open())}
+    assert rows["fbe"]["score_audit"] is None  # nothing scores for FBE
+    audit = rows["oracle"]["score_audit"]
+    assert all(pos == truth and neg == 1.0 - truth for truth, pos, neg in audit)
+    assert {truth for truth, _, _ in audit} == {0.0, 1.0}  # this episode scores clusters of both kinds
+    report = write_report(tmp_path / "results.jsonl", tmp_path, title="audit")
+    assert report["methods"]["oracle"]["audited_clusters"] == len(audit)
+    assert report["methods"]["oracle"]["score_auc"] == {"mean": 1.0, "low": 1.0, "high": 1.0}

@@ -21,6 +21,8 @@ from shared.evalreport import (
     paired_differences,
     paired_proportion_difference,
     plot_summary,
+    ranking_auc,
+    score_auc,
     summarise,
     write_report,
 )
@@ -176,6 +178,49 @@ def test_turn_backs_are_averaged_over_the_episodes_that_count_them():
     assert "| — |" in _line_of(markdown, "Methods", "fbe")
     complete = summarise([make_row("fbe", "h", i, True, turn_backs=i) for i in range(3)])
     assert "| 1.0 |" in _line_of(markdown_summary(complete, title="t"), "Methods", "fbe")
+
+
+@pytest.mark.parametrize(("truth", "score", "expected"), [
+    ([1, 0, 0], [0.9, 0.1, 0.2], 1.0),
+    ([1, 0, 0], [0.1, 0.9, 0.2], 0.0),
+    ([1, 1, 0, 0], [0.5, 0.5, 0.5, 0.5], 0.5),   # ties count half: scores that say nothing
+    ([1, 0, 1, 0], [0.8, 0.6, 0.4, 0.2], 0.75),  # 3 of the 4 relevant-irrelevant pairs in order
+    ([0, 0], [0.1, 0.2], None),                  # nothing relevant: undefined
+])
+def test_ranking_auc(truth, score, expected):
+    assert ranking_auc(truth, score) == (pytest.approx(expected) if expected is not None else None)
+
+
+def test_score_auc_pools_the_audited_clusters_and_ranks_them_as_the_planner_does():
+    # [truth, pos, neg]; pos - neg ranks the relevant third cluster (0.3 - 0.0) above the second (0.5 - 0.3), which
+    # would make every pair right, but the planner's 300 pos - 150 neg puts the second first (105 > 90): 3 of 4 pairs
+    rows = [make_row("lfg", "h", 0, True, score_audit=[[1, 0.9, 0.0], [0, 0.5, 0.3], [1, 0.3, 0.0]]),
+            make_row("lfg", "h", 1, True, score_audit=[[0, 0.1, 0.9]]),
+            make_row("lfg", "h", 2, True, score_audit=[]),  # nothing scored in that episode
+            make_row("lfg", "h", 3, True)]  # older rows have no audit
+    figures = score_auc(rows)
+    assert figures["audited_clusters"] == 4
+    assert figures["score_auc"]["mean"] == pytest.approx(0.75)
+    assert 0.0 <= figures["score_auc"]["low"] <= figures["score_auc"]["high"] <= 1.0
+    assert score_auc([make_row("fbe", "h", 0, True, score_audit=None)]) == {"score_auc": None, "audited_clusters": 0}
+    summary = summarise(rows + [make_row("fbe", "h", 0, True, score_audit=None)])
+    markdown = markdown_summary(summary, title="t")
+    assert re.search(r"\| 0\.75 \[\d\.\d\d, \d\.\d\d\] \|", _line_of(markdown, "Methods", "lfg"))
+    assert summary["fbe"]["score_auc"] is None
+
+
+def test_score_auc_interval_comes_from_resampling_episodes_and_is_repeatable():
+    rng = np.random.default_rng(3)
+    rows = []
+    for episode in range(30):  # scores that know a little: relevant clusters get a higher pos on average
+        truth = rng.integers(0, 2, 5)
+        rows.append(make_row("lfg", "h", episode, True,
+                             score_audit=[[float(t), float(np.clip(0.3 * t + rng.random() * 0.7, 0, 1)), 0.0]
+                                          for t in truth]))
+    first, again = score_auc(rows), score_auc(rows)
+    assert first == again
+    auc = first["score_auc"]
+    assert 0.5 < auc["mean"] < 1.0 and auc["low"] < auc["mean"] < auc["high"]
 
 
 def test_summarise_dtg_interval_is_not_clipped_to_one():
