@@ -218,16 +218,21 @@ def ranking_auc(truth: Sequence[float], score: Sequence[float]) -> float | None:
 
 def score_auc(rows: Sequence[dict], resamples: int = 1000, seed: int = 0) -> dict[str, Any]:
     """How well the planner's ranking of the scored clusters (w_pos pos - w_neg neg) agrees with the ground
-    truth, pooled over the episodes with a percentile bootstrap over episodes (their clusters are not
-    independent). None where no row carries a score audit (no scorer, or results older than the audit)."""
-    audits = [np.asarray(row["score_audit"], dtype=np.float64).reshape(-1, 3) for row in rows
-              if row.get("score_audit")]
-    clusters = sum(len(a) for a in audits)
-    auc = _pooled_auc(audits)
+    truth, pooled over the episodes, with a percentile bootstrap over houses: clusters of one episode are not
+    independent, nor are episodes of one house (the same cluster gets the same scores in each). None where
+    no row carries a score audit (no scorer, or results older than the audit)."""
+    by_house: dict[str, list[np.ndarray]] = {}
+    for index, row in enumerate(rows):
+        if row.get("score_audit"):
+            audit = np.asarray(row["score_audit"], dtype=np.float64).reshape(-1, 3)
+            by_house.setdefault(str(_field(row, "house", index)), []).append(audit)
+    houses = [np.concatenate(audits) for audits in by_house.values()]
+    clusters = sum(len(h) for h in houses)
+    auc = _pooled_auc(houses)
     if auc is None:
         return {"score_auc": None, "audited_clusters": clusters}
     rng = np.random.default_rng(seed)
-    draws = [_pooled_auc([audits[i] for i in rng.integers(0, len(audits), len(audits))]) for _ in range(resamples)]
+    draws = [_pooled_auc([houses[i] for i in rng.integers(0, len(houses), len(houses))]) for _ in range(resamples)]
     draws = [d for d in draws if d is not None]
     low, high = np.percentile(draws, [2.5, 97.5]) if draws else (auc, auc)
     return {"score_auc": Interval(auc, float(low), float(high)).as_dict(), "audited_clusters": clusters}
@@ -399,7 +404,7 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
                "older results do not count them, and where only some episodes do, their number is in brackets). "
                "score AUC: the chance that the planner ranks a cluster in a goal's room or within 3 m of a goal "
                "(the oracle's truth) above one that is not, over every cluster scored (0.5: the scores know "
-               "nothing, 1: the oracle), with a bootstrap interval over episodes."), ""]
+               "nothing, 1: the oracle), with a bootstrap interval over houses."), ""]
     if "hybrid" in summary or any(m.startswith("hybrid@") for m in summary):
         lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
                    "count from the first step and the LLM's replace them when they come, so its episodes depend "

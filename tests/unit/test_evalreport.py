@@ -209,18 +209,21 @@ def test_score_auc_pools_the_audited_clusters_and_ranks_them_as_the_planner_does
     assert summary["fbe"]["score_auc"] is None
 
 
-def test_score_auc_interval_comes_from_resampling_episodes_and_is_repeatable():
+def test_score_auc_interval_comes_from_resampling_houses_and_is_repeatable():
     rng = np.random.default_rng(3)
     rows = []
     for episode in range(30):  # scores that know a little: relevant clusters get a higher pos on average
         truth = rng.integers(0, 2, 5)
-        rows.append(make_row("lfg", "h", episode, True,
+        rows.append(make_row("lfg", f"h{episode % 10}", episode, True,
                              score_audit=[[float(t), float(np.clip(0.3 * t + rng.random() * 0.7, 0, 1)), 0.0]
                                           for t in truth]))
     first, again = score_auc(rows), score_auc(rows)
     assert first == again
     auc = first["score_auc"]
     assert 0.5 < auc["mean"] < 1.0 and auc["low"] < auc["mean"] < auc["high"]
+    # a house's episodes repeat its clusters and their scores: more of them must not narrow the interval
+    repeated = rows + [dict(r, episode_id=f"{r['episode_id']}-again") for r in rows]
+    assert score_auc(repeated)["score_auc"] == pytest.approx(auc)
 
 
 def test_summarise_dtg_interval_is_not_clipped_to_one():
