@@ -91,45 +91,42 @@ class OracleScorer:
 class ScoreAudit:
     """Pairs every cluster a method's scorer scored with the ground truth, for the benchmark's report only.
 
-    It only listens: clusters (for their centres) and scores (the last per cluster key) of each episode.
-    `take` is called when the episode has ended, so late scores of that episode are not counted.
+    It only listens, and cheaply: the callbacks keep the raw clusters and scores messages, which are
+    decoded after the episode, so that the audit adds next to no work to the services sharing this
+    process (inproc). `take` is called when the episode has ended; later messages are not counted.
     """
 
     def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M) -> None:
         self.radius_m = radius_m
         self._lock = threading.Lock()
-        self._centres: dict[str, dict[str, tuple[float, float]]] = {}  # episode -> key -> centre
-        self._scores: dict[str, dict[str, tuple[float, float]]] = {}   # episode -> key -> (pos, neg)
-        self._subs = [session.declare_subscriber(key_expr(robot, Stream.CLUSTERS), self._on_clusters),
-                      session.declare_subscriber(key_expr(robot, Stream.SCORES), self._on_scores)]
+        self._received: list[tuple[type[Clusters] | type[Scores], bytes]] = []
+        self._subs = [session.declare_subscriber(key_expr(robot, Stream.CLUSTERS), self._keeper(Clusters)),
+                      session.declare_subscriber(key_expr(robot, Stream.SCORES), self._keeper(Scores))]
 
-    def _on_clusters(self, sample: zenoh.Sample) -> None:
-        try:
-            clusters = decode(sample.payload.to_bytes(), Clusters)
-        except DecodeError:
-            return
-        with self._lock:
-            centres = self._centres.setdefault(clusters.episode_id, {})
-            for c in clusters.clusters:
-                centres[c.key] = (c.center_x_m, c.center_y_m)
-
-    def _on_scores(self, sample: zenoh.Sample) -> None:
-        try:
-            scores = decode(sample.payload.to_bytes(), Scores)
-        except DecodeError:
-            return
-        with self._lock:
-            latest = self._scores.setdefault(scores.episode_id, {})
-            for score in scores.scores:
-                latest[score.key] = (score.pos, score.neg)
+    def _keeper(self, kind: type[Clusters] | type[Scores]):
+        def keep(sample: zenoh.Sample) -> None:
+            payload = sample.payload.to_bytes()
+            with self._lock:
+                self._received.append((kind, payload))
+        return keep
 
     def take(self, world: World, episode_id: str, goal: str) -> list[list[float]]:
         """[truth, pos, neg] per scored cluster of the episode (truth 1: in a goal's room or near a goal)."""
         with self._lock:
-            centres = self._centres.pop(episode_id, {})
-            scored = self._scores.pop(episode_id, {})
-            self._centres.clear()  # what is left came late from episodes already taken
-            self._scores.clear()
+            received, self._received = self._received, []
+        centres: dict[str, tuple[float, float]] = {}
+        scored: dict[str, tuple[float, float]] = {}  # the last score of each cluster key
+        for kind, payload in received:
+            try:
+                message = decode(payload, kind)
+            except DecodeError:
+                continue  # a malformed message is not the audit's to count
+            if message.episode_id != episode_id:
+                continue
+            if isinstance(message, Clusters):
+                centres.update((c.key, (c.center_x_m, c.center_y_m)) for c in message.clusters)
+            else:
+                scored.update((score.key, (score.pos, score.neg)) for score in message.scores)
         keys = sorted(k for k in scored if k in centres)
         if not keys:
             return []

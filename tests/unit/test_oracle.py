@@ -71,7 +71,7 @@ def test_score_audit_pairs_each_clusters_last_score_with_the_truth_of_its_episod
         publish[Stream.SCORES].put(encode(_scores_message("e1", goal.category, {"bed": (0.7, 0.1)})))  # the last counts
         publish[Stream.SCORES].put(encode(_scores_message("e0", goal.category, {"bed": (1.0, 0.0)})))  # another episode
         deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and len(audit._scores) < 2:
+        while time.monotonic() < deadline and len(audit._received) < 5:
             time.sleep(0.05)
         assert audit.take(world, "e1", goal.category) == [[1.0, 0.7, 0.1], [0.0, 0.2, 0.0]]
         assert audit.take(world, "e1", goal.category) == []  # taken once; and e0's late scores were dropped
