@@ -132,6 +132,7 @@ class MappingSettings(_Settings):
 
 
 SCORES_WAIT_MARGIN_S = 10.0  # beyond a planner's scores wait, before the sim resends the frame
+LOCKSTEP_DETECTIONS_WAIT_S = 30.0  # at most, with a scores wait: how long mapping waits for a frame's detections
 
 PlannerPolicy = Literal["fbe", "lfg", "greedy"]
 LlmVariant = Literal["lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding",
@@ -175,11 +176,16 @@ METHODS: dict[str, Method] = {m.name: m for m in (
 
 def scores_wait_env(wait_s: float) -> dict[str, str]:
     """A lockstep scores wait, with a sim that neither resends a frame nor gives its episode up while the
-    planner is waiting for the scores it needs (SmolLM2 takes about 50 s for an lfg set)."""
+    planner is waiting for the scores it needs (SmolLM2 takes about 50 s for an lfg set), and a mapping
+    that waits for a frame's detections longer than usual, so that a perception slowed down by a loaded
+    machine does not change the map and with it the episode."""
     env = {"LFG_PLANNER_SCORES_WAIT_S": str(wait_s)}
     if wait_s > 0:
+        detections_wait_s = max(MappingSettings.model_fields["detections_wait_s"].default,
+                                min(LOCKSTEP_DETECTIONS_WAIT_S, wait_s))
         default = SimSettings.model_fields["action_timeout_s"].default
-        env["LFG_SIM_ACTION_TIMEOUT_S"] = str(max(default, wait_s + SCORES_WAIT_MARGIN_S))
+        env["LFG_MAPPING_DETECTIONS_WAIT_S"] = str(detections_wait_s)
+        env["LFG_SIM_ACTION_TIMEOUT_S"] = str(max(default, wait_s + detections_wait_s + SCORES_WAIT_MARGIN_S))
     return env
 
 

@@ -52,7 +52,7 @@ def test_planner_never_waits_for_scores_by_default():
 
 
 def test_a_scores_wait_keeps_the_sim_from_giving_the_step_up():
-    from shared.config import SimSettings, scores_wait_env
+    from shared.config import MappingSettings, SimSettings, scores_wait_env
 
     assert scores_wait_env(0) == {"LFG_PLANNER_SCORES_WAIT_S": "0"}
     env = scores_wait_env(300)
@@ -60,3 +60,7 @@ def test_a_scores_wait_keeps_the_sim_from_giving_the_step_up():
     # the sim resends only after the planner's wait is over, so a slow model never ends the episode
     assert float(env["LFG_SIM_ACTION_TIMEOUT_S"]) > 300
     assert float(scores_wait_env(1)["LFG_SIM_ACTION_TIMEOUT_S"]) >= SimSettings().action_timeout_s
+    # mapping waits longer for detections (a slow perception must not change the map), and the sim longer still
+    assert float(env["LFG_MAPPING_DETECTIONS_WAIT_S"]) > MappingSettings().detections_wait_s
+    assert float(env["LFG_SIM_ACTION_TIMEOUT_S"]) > 300 + float(env["LFG_MAPPING_DETECTIONS_WAIT_S"])
+    assert float(scores_wait_env(1)["LFG_MAPPING_DETECTIONS_WAIT_S"]) == MappingSettings().detections_wait_s
