@@ -197,7 +197,7 @@ class ClusterScorer:
         s = self.sampling
         n = len(clusters)
         max_tokens = s.max_tokens if self.spec.chain_of_thought else NO_COT_MAX_TOKENS
-        shifts = [i % n if self.spec.rotate else 0 for i in range(self._samples())]
+        shifts = [i % n if self.spec.rotate and n else 0 for i in range(self._samples())]  # n = 0: prompts refuse
         jobs = []
         for p_index, polarity in enumerate(self.spec.polarities):
             for i, shift in enumerate(shifts):

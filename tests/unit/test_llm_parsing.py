@@ -219,7 +219,7 @@ def test_unrotated_maps_places_of_a_rotated_list_back_to_clusters(shift, named, 
     assert (back.status, back.reasoning) == (reply.status, reply.reasoning)
 
 
-def test_unrotated_drops_nothing_it_cannot_place_and_keeps_out_of_range_numbers_out():
+def test_unrotated_moves_only_valid_numbers_and_keeps_what_was_dropped():
     reply = ParsedReply(frozenset({2}), ReplyStatus.OUT_OF_RANGE, "", dropped=(9,))
     assert unrotated(reply, 2, 3).chosen == frozenset({1}) and unrotated(reply, 2, 3).dropped == (9,)
 

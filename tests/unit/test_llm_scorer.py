@@ -8,7 +8,7 @@ import pytest
 
 from services.llm.backends import OpenAIChatClient
 from services.llm.cache import AnswerCache
-from services.llm.prompts import describe_clusters
+from services.llm.prompts import PromptError, describe_clusters
 from services.llm.scorer import VARIANTS, ClusterScorer, SamplingSettings
 from shared.messages import ClusterInfo
 from shared.scripted_llm import Script, ScriptedLLMServer
@@ -105,6 +105,13 @@ def test_rotated_lfg_spreads_a_vote_for_the_first_place_over_every_cluster(serve
     assert rotated.pos == pytest.approx([1 / 3] * 3) and rotated.neg == pytest.approx([1 / 3] * 3)
     shown = [_listed(r["messages"])[0] for r in server.requests if "avoid" not in r["messages"][-1]["content"]]
     assert sorted(shown) == ["bathtub, sink", "bed, dresser", "couch, tv"]  # each cluster shown first once
+
+
+@pytest.mark.parametrize("variant", ["lfg", "lfg-rotated"])
+def test_an_empty_cluster_set_is_refused_with_a_prompt_error(server, variant):
+    with pytest.raises(PromptError, match="no_clusters"):
+        _score(server, variant, clusters=[])
+    assert server.request_count == 0
 
 
 def test_rotated_lfg_keeps_votes_that_follow_the_labels(server):
