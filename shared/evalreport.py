@@ -6,6 +6,7 @@ those rows, so a report can be rebuilt from a partial or crashed run.
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import math
@@ -194,8 +195,14 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
             **score_auc(group),
             "houses": len({str(_field(r, "house", i)) for i, r in enumerate(group)}),
             "cluster_threshold_m": _threshold_of(method, group),
+            "code_versions": _code_versions(group),
         }
     return summary
+
+
+def _code_versions(rows: Sequence[dict]) -> dict[str, int]:
+    """Episodes per code version, oldest rows first ("unrecorded" before rows carried it)."""
+    return dict(collections.Counter(str(row.get("code_version") or "unrecorded") for row in rows))
 
 
 def _turn_backs(rows: Sequence[dict]) -> dict[str, float | int | None]:
@@ -409,6 +416,10 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
                    "count from the first step and the LLM's replace them when they come, so its episodes depend "
                    "on how fast the model answers and do not repeat exactly."), ""]
+    versions = {m: summary[m].get("code_versions", {}) for m in summary}
+    if any(set(v) - {"unrecorded"} for v in versions.values()):
+        lines += ["Code versions (episodes): " + "; ".join(
+            f"{m} " + ", ".join(f"{version} ({n})" for version, n in v.items()) for m, v in versions.items()), ""]
     if delta_header:
         lines += [("Δ: difference over the episodes both methods ran (same house, episode and seed), in "
                    "percentage points: in success rate with Newcombe's 95% interval for paired proportions, in SPL "

@@ -14,6 +14,7 @@ import json
 import logging
 import os
 import re
+import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -25,13 +26,31 @@ from tqdm import tqdm
 from shared.bus import open_session
 from shared.config import METHODS, method, scores_wait_env
 from shared.episode_client import EpisodeRecorder, run_episode
-from shared.stack import ROBOT_SERVICES, Stack, services_for
+from shared.stack import REPO_ROOT, ROBOT_SERVICES, Stack, services_for
 
 log = logging.getLogger(__name__)
 
 ORACLE = "oracle"
 ORACLES = (ORACLE, "oracle-positive")  # scores from the ground truth, published by the benchmark itself
 _THRESHOLD = re.compile(r"^(?P<name>[a-z-]+)@(?P<metres>\d+(\.\d+)?)m$")
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str | None:
+    """The commit episodes run on, "+changes" when the code differs from it: results that pile up over
+    weeks must show which code made them. None outside a git checkout (an installed image)."""
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["git", "-C", str(REPO_ROOT), *args], capture_output=True, text=True, timeout=10)
+
+    try:
+        head = git("rev-parse", "--short=12", "HEAD")
+        if head.returncode != 0:
+            return None
+        # the code only: appending to a committed results.jsonl must not mark the next rows as changed code
+        changed = git("status", "--porcelain", "--", "services", "shared", "pyproject.toml").stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip() + ("+changes" if changed else "")
 
 
 class EvalError(ValueError):
@@ -224,7 +243,7 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                        "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
                        "turn_backs": status.get("turn_backs"),  # None: the planner's status never came
                        "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed, "topology": topology,
-                       "cluster_threshold_m": m.cluster_threshold_m,
+                       "cluster_threshold_m": m.cluster_threshold_m, "code_version": code_version(),
                        "score_audit": audited}  # [truth, pos, neg] per scored cluster; None: nothing scores
                 results.append(row)
                 progress.update(1)

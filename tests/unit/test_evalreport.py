@@ -517,3 +517,13 @@ def test_eval_report_command_writes_one_report_from_several_folders(tmp_path):
     into_source = subprocess.run([*command[:4], str(out), "--out", str(out)], capture_output=True, text=True,
                                  timeout=120)
     assert into_source.returncode != 0 and "is one of the sources" in into_source.stderr
+
+
+def test_the_code_versions_behind_each_method_are_counted_and_shown_once_any_is_recorded():
+    old = [make_row("fbe", "a", i, True) for i in range(2)]
+    new = [make_row("fbe", "a", 2, True, code_version="abc123"), make_row("lfg", "a", 0, True, code_version="abc123")]
+    summary = summarise(old + new)
+    assert summary["fbe"]["code_versions"] == {"unrecorded": 2, "abc123": 1}
+    assert summary["lfg"]["code_versions"] == {"abc123": 1}
+    assert "fbe unrecorded (2), abc123 (1); lfg abc123 (1)" in markdown_summary(summary, title="t")
+    assert "Code versions" not in markdown_summary(summarise(old), title="t")

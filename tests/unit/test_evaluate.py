@@ -44,3 +44,37 @@ def test_house_files_skip_their_episode_files_and_an_empty_folder_is_an_error(tm
         episode_jobs("gibson", 1, 0, tmp_path / "missing")
     with pytest.raises(EvalError, match=r"no \*.npz"):
         episode_jobs("gibson", 1, 0, tmp_path)
+
+
+def test_code_version_names_the_commit_and_only_code_changes_mark_it(tmp_path, monkeypatch):
+    import subprocess
+
+    from shared import evaluate
+
+    repo = tmp_path / "repo"
+    for folder in ("shared", "runs"):
+        (repo / folder).mkdir(parents=True)
+    (repo / "shared" / "a.py").write_text("x = 1\n")
+    (repo / "runs" / "results.jsonl").write_text("{}\n")
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True, text=True).stdout
+
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    head = git("rev-parse", "--short=12", "HEAD").strip()
+    monkeypatch.setattr(evaluate, "REPO_ROOT", repo)
+
+    def fresh() -> str | None:
+        evaluate.code_version.cache_clear()
+        return evaluate.code_version()
+
+    assert fresh() == head
+    (repo / "runs" / "results.jsonl").write_text("{}\n{}\n")  # results appended to a committed file
+    assert fresh() == head
+    (repo / "shared" / "a.py").write_text("x = 2\n")
+    assert fresh() == head + "+changes"
+    monkeypatch.setattr(evaluate, "REPO_ROOT", tmp_path / "not-a-repo")
+    assert fresh() is None
+    evaluate.code_version.cache_clear()
