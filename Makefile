@@ -7,6 +7,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export PYTHONPATH := $(CURDIR)
 
+comma := ,
+space := $(subst ,, )
 SEED ?= 1
 WORLD ?= procedural
 METHOD ?= lfg
@@ -67,11 +69,17 @@ eval-llm: $(STAMP)
 		--houses ../shared/data/gibson-semmap --episodes $(LLM_EPISODES) --out runs/eval/gibson-llm \
 		--topology inproc --scores-wait-s $(LLM_WAIT_S)
 
+# every eval folder of a world that holds results (the committed ones from a fresh clone): one report per
+# world and the README's table over both
+GENERATED_RUNS = $(wildcard runs/eval/procedural/results.jsonl runs/eval/procedural-llm/results.jsonl)
+GIBSON_RUNS = $(wildcard runs/eval/gibson/results.jsonl runs/eval/gibson-llm/results.jsonl)
 eval-report: $(STAMP)
-	$(PY) -m shared.cli eval-report $(wildcard runs/eval/procedural runs/eval/procedural-llm) \
-		--out runs/eval/report-procedural --title "LFG-Nav eval: generated houses"
-	$(PY) -m shared.cli eval-report $(wildcard runs/eval/gibson runs/eval/gibson-llm) \
-		--out runs/eval/report-gibson --title "LFG-Nav eval: Gibson houses"
+	$(if $(GENERATED_RUNS),$(PY) -m shared.cli eval-report $(GENERATED_RUNS) \
+		--out runs/eval/report-procedural --title "LFG-Nav eval: generated houses")
+	$(if $(GIBSON_RUNS),$(PY) -m shared.cli eval-report $(GIBSON_RUNS) \
+		--out runs/eval/report-gibson --title "LFG-Nav eval: Gibson houses")
+	$(PY) -m shared.cli eval-table --out runs/eval/report-table.md \
+		"generated houses=$(subst $(space),$(comma),$(GENERATED_RUNS))" "Gibson=$(subst $(space),$(comma),$(GIBSON_RUNS))"
 
 # episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with
 # processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)

@@ -232,6 +232,29 @@ def _cmd_eval_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_table(args: argparse.Namespace) -> int:
+    from shared.evalreport import EvalReportError, merge_results, worlds_table
+
+    worlds: dict[str, list[dict]] = {}
+    for spec in args.worlds:
+        name, sep, folders = spec.partition("=")
+        if not (sep and name.strip()):
+            raise SystemExit(f"lfg eval-table: {spec!r}: a world is NAME=FOLDER[,FOLDER...], e.g. Gibson=runs/eval/gibson")
+        if not folders.strip():
+            print(f"lfg eval-table: no results for {name.strip()}, left out", file=sys.stderr)
+            continue
+        try:
+            worlds[name.strip()] = merge_results([_parse_report_source(f) for f in folders.split(",") if f])
+        except EvalReportError as exc:
+            raise SystemExit(f"lfg eval-table: {exc}") from None
+    table = worlds_table(worlds)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(table, encoding="utf-8")
+    print(table, end="", flush=True)
+    return 0
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     from shared.evaluate import EvalError, episode_jobs, parse_methods, run_eval
     from shared.evalreport import write_report
@@ -319,6 +342,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="folder for the merged results.jsonl and the summary files")
     p.add_argument("--title", default="LFG-Nav eval")
     p.set_defaults(fn=_cmd_eval_report)
+
+    p = sub.add_parser("eval-table", help="one markdown line per method over several worlds (the README's table)")
+    p.add_argument("worlds", nargs="+", metavar="NAME=FOLDER[,FOLDER...]",
+                   help="a world's name and the eval folders (or results.jsonl files) merged for it")
+    p.add_argument("--out", help="also write the table to this file")
+    p.set_defaults(fn=_cmd_eval_table)
 
     p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")
     p.add_argument("--methods", default="fbe,lfg,oracle",

@@ -428,6 +428,33 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
     return "\n".join(lines)
 
 
+def worlds_table(worlds: dict[str, Sequence[dict]]) -> str:
+    """One line per method over several worlds (the README's results table): success with its interval,
+    SPL, the paired Δ against FBE with their intervals (* where 0 is outside) and the score AUC, per world."""
+    per_world = {name: (summarise(rows), paired_differences(rows, metric="success"),
+                        paired_differences(rows, metric="spl")) for name, rows in worlds.items()}
+    methods = list(dict.fromkeys(m for summary, _, _ in per_world.values() for m in summary))
+    order = [*TABLE1_METHODS, *ABLATION_METHODS]
+    methods.sort(key=lambda m: (order.index(m.split("@")[0]) if m.split("@")[0] in order else len(order), m))
+    header = ["method", "episodes"]
+    for name in worlds:
+        header += [f"{name}: success", "SPL", "Δ success", "Δ SPL", "score AUC"]
+    lines = []
+    for m in methods:
+        counts = [str(summary[m]["episodes"]) if m in summary else "0" for summary, _, _ in per_world.values()]
+        cells = [m, " + ".join(counts)]
+        for summary, paired, paired_spl in per_world.values():
+            if m not in summary:
+                cells += [""] * 5
+                continue
+            s = summary[m]
+            cells += [_percent(s["success"]), f"{100 * s['spl']['mean']:.1f}",
+                      *(_delta(m, table) if m != "fbe" else "" for table in (paired, paired_spl)),
+                      _auc_text(s) if s.get("score_auc") is not None else ""]
+        lines.append(cells)
+    return "\n".join(_table(header, lines)) + "\n"
+
+
 def _cached(s: dict) -> str:
     return f"{s.get('llm_cache_hits_per_episode', 0.0):.1f}"
 

@@ -24,6 +24,7 @@ from shared.evalreport import (
     ranking_auc,
     score_auc,
     summarise,
+    worlds_table,
     write_report,
 )
 
@@ -527,3 +528,40 @@ def test_the_code_versions_behind_each_method_are_counted_and_shown_once_any_is_
     assert summary["lfg"]["code_versions"] == {"abc123": 1}
     assert "fbe unrecorded (2), abc123 (1); lfg abc123 (1)" in markdown_summary(summary, title="t")
     assert "Code versions" not in markdown_summary(summarise(old), title="t")
+
+
+def test_worlds_table_puts_each_world_beside_the_others_with_paired_deltas():
+    generated = [make_row("fbe", "a", i, i < 2) for i in range(4)] + \
+        [make_row("oracle", "a", i, i < 3, score_audit=[[1, 1, 0], [0, 0, 1]]) for i in range(4)]
+    gibson = [make_row("fbe", "g", i, i < 1) for i in range(2)]
+    table = worlds_table({"generated": generated, "Gibson": gibson}).splitlines()
+    assert table[0].startswith("| method | episodes | generated: success | SPL | Δ success | Δ SPL | score AUC | "
+                               "Gibson: success |")
+    fbe, oracle = table[2].split(" | "), table[3].split(" | ")
+    assert fbe[:2] == ["| fbe", "4 + 2"] and fbe[2].startswith("50.0 [") and fbe[7].startswith("50.0 [")
+    assert oracle[:2] == ["| oracle", "4 + 0"] and oracle[2].startswith("75.0 [")
+    assert oracle[4].startswith("+25.0 [") and oracle[6] == "1.00 [1.00, 1.00]"
+    assert oracle[7:] == ["", "", "", "", " |"]  # no Gibson episodes: empty cells
+
+
+def test_eval_table_command_merges_each_worlds_folders_and_leaves_out_an_empty_world(tmp_path):
+    import subprocess
+    import sys
+
+    for name, method in (("base", "fbe"), ("llm", "lfg")):
+        (tmp_path / name).mkdir()
+        write_jsonl(tmp_path / name / "results.jsonl",
+                    [json.dumps(make_row(method, "h", i, i < 3)) for i in range(4)])
+    out = tmp_path / "table.md"
+    done = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", "--out", str(out),
+                           f"Gibson={tmp_path / 'base'},{tmp_path / 'llm'}", "generated="],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "no results for generated" in done.stderr
+    assert out.read_text() == done.stdout
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("| method | episodes | Gibson: success |") and "generated" not in lines[0]
+    assert [line.split(" | ")[:2] for line in lines[2:]] == [["| fbe", "4"], ["| lfg", "4"]]
+    bad = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", str(tmp_path / "base")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "a world is NAME=FOLDER" in bad.stderr
