@@ -62,12 +62,14 @@ eval-gibson: $(STAMP)
 # at the price of exact repeatability of a fresh run. `make eval-report` merges every folder into one report.
 LLM_EVAL_METHODS ?= greedy,ask,logprobs,no-cot,only-positive,lfg,lfg-rotated
 LLM_EPISODES ?= 100
+# the methods take turns of this many episodes, so that wherever a run of days stops they have about as many each
+LLM_TURN ?= 10
 eval-llm: $(STAMP)
 	LFG_LLM_EMBEDDED_CACHE_PROMPT=true $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world procedural \
-		--episodes $(LLM_EPISODES) --out runs/eval/procedural-llm --topology inproc --scores-wait-s $(LLM_WAIT_S)
+		--episodes $(LLM_EPISODES) --out runs/eval/procedural-llm --topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
 	LFG_LLM_EMBEDDED_CACHE_PROMPT=true $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world gibson \
 		--houses ../shared/data/gibson-semmap --episodes $(LLM_EPISODES) --out runs/eval/gibson-llm \
-		--topology inproc --scores-wait-s $(LLM_WAIT_S)
+		--topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
 
 # every eval folder of a world that holds results (the committed ones from a fresh clone): one report per
 # world and the README's table over both

@@ -266,10 +266,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if args.world == "gibson" and houses is None:
             houses = Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap"))
         jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
+        if args.turn is not None and args.turn < 1:
+            raise EvalError(f"--turn is a number of episodes, at least 1, not {args.turn}")
     except EvalError as exc:
         raise SystemExit(f"lfg eval: {exc}") from None
     run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps,
-             topology=args.topology, plot_episodes=args.plot_episodes)
+             topology=args.topology, plot_episodes=args.plot_episodes, turn=args.turn)
     report = write_report(out / "results.jsonl", out, title=f"LFG-Nav eval: {args.world}, {len(jobs)} episodes")
     print(json.dumps({"out": str(out), "episodes": report["episodes"],
                       "success": {m: round(s["success"]["mean"], 4) for m, s in report["methods"].items()},
@@ -366,6 +368,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--plot-episodes", type=int, default=3,
                    help="draw the map, subgoals and path of the first N episodes of each method (OUT/trajectories)")
+    p.add_argument("--turn", type=int, default=None, metavar="N",
+                   help="run the methods in turns of N episodes each, so that a long run stopped at any point has "
+                        "about as many episodes of each (default: one method's episodes, then the next's)")
     p.set_defaults(fn=_cmd_eval)
 
     p = sub.add_parser("bench-llm", help="LLM benchmarks: planner latency vs LLM delay; cost per variant")

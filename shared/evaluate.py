@@ -161,24 +161,31 @@ class ResultsLog:
         self.done.add((row["method"], row["job"]))
 
 
-def _iter_pending(methods: list[EvalMethod], jobs: list[EpisodeJob], results: ResultsLog
+def _iter_pending(methods: list[EvalMethod], jobs: list[EpisodeJob], results: ResultsLog, turn: int | None = None
                   ) -> Iterator[tuple[EvalMethod, list[EpisodeJob]]]:
-    for m in methods:
-        pending = [job for job in jobs if (m.label, job.key) not in results.done]
-        if pending:
-            yield m, pending
+    """What is left to run, method after method; with a turn, every method's next `turn` episodes in turn,
+    so that in a run of days the last method has as many episodes as the first when it stops."""
+    size = turn or len(jobs) or 1
+    for start in range(0, len(jobs), size):
+        for m in methods:
+            pending = [job for job in jobs[start:start + size] if (m.label, job.key) not in results.done]
+            if pending:
+                yield m, pending
 
 
 def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *, houses_dir: Path | None = None,
              scores_wait_s: float = 10.0, max_steps: int = 500, extra_env: dict[str, str] | None = None,
-             episode_timeout_s: float = 3600.0, topology: str = "processes", plot_episodes: int = 3) -> ResultsLog:
-    """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method."""
+             episode_timeout_s: float = 3600.0, topology: str = "processes", plot_episodes: int = 3,
+             turn: int | None = None) -> ResultsLog:
+    """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method and turn."""
+    if turn is not None and turn < 1:
+        raise EvalError(f"a turn is at least 1 episode, not {turn}")
     results = ResultsLog(out_dir / "results.jsonl")
     total = len(methods) * len(jobs)
     progress = tqdm(total=total, initial=sum(1 for m in methods for j in jobs if (m.label, j.key) in results.done),
                     desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True)
     try:
-        for m, pending in _iter_pending(methods, jobs, results):
+        for m, pending in _iter_pending(methods, jobs, results, turn):
             # a request to the embedded model may queue behind others on 2 shared cores: a 30 s HTTP timeout
             # would fail it, leave clusters unscored and make the episode depend on timing
             env = {"LFG_LOG_LEVEL": "WARNING", **scores_wait_env(scores_wait_s),

@@ -78,3 +78,31 @@ def test_code_version_names_the_commit_and_only_code_changes_mark_it(tmp_path, m
     monkeypatch.setattr(evaluate, "REPO_ROOT", tmp_path / "not-a-repo")
     assert fresh() is None
     evaluate.code_version.cache_clear()
+
+
+def test_turns_advance_every_method_together_and_skip_what_is_done(tmp_path):
+    from shared.evaluate import ResultsLog, _iter_pending, run_eval
+
+    methods = parse_methods("fbe,lfg")
+    jobs = episode_jobs("procedural", 5, 0, None)
+    results = ResultsLog(tmp_path / "results.jsonl")
+    results.append({"method": "lfg", "job": jobs[0].key})
+    results.append({"method": "fbe", "job": jobs[2].key})
+
+    def plan(turn):
+        return [(m.label, [jobs.index(j) for j in pending]) for m, pending in _iter_pending(methods, jobs, results, turn)]
+
+    assert plan(None) == [("fbe", [0, 1, 3, 4]), ("lfg", [1, 2, 3, 4])]
+    assert plan(2) == [("fbe", [0, 1]), ("lfg", [1]), ("fbe", [3]), ("lfg", [2, 3]), ("fbe", [4]), ("lfg", [4])]
+    with pytest.raises(EvalError, match="at least 1"):
+        run_eval(methods, jobs, tmp_path, turn=0)
+
+
+def test_the_eval_command_refuses_a_turn_of_no_episodes(tmp_path):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "shared.cli", "eval", "--methods", "fbe", "--episodes", "2",
+                           "--turn", "0", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert done.returncode != 0 and "--turn is a number of episodes" in done.stderr
+    assert not (tmp_path / "results.jsonl").exists()
