@@ -196,8 +196,19 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
             "houses": len({str(_field(r, "house", i)) for i, r in enumerate(group)}),
             "cluster_threshold_m": _threshold_of(method, group),
             "code_versions": _code_versions(group),
+            "timed_out_episodes": sum(1 for r in group if (r.get("timed_out_steps") or 0) > 0),
         }
     return summary
+
+
+def _timed_out_text(summary: dict[str, dict]) -> str:
+    """A warning for episodes with steps decided on a timeout: in lockstep they depended on machine speed."""
+    counts = {m: s.get("timed_out_episodes", 0) for m, s in summary.items()}
+    if not any(counts.values()):
+        return ""
+    return ("Episodes with a step decided on a timeout (an input given up on; in lockstep their results depend on "
+            "the machine's speed): " + ", ".join(f"{m} {n} of {summary[m]['episodes']}"
+                                                 for m, n in counts.items() if n) + ".")
 
 
 def _code_versions(rows: Sequence[dict]) -> dict[str, int]:
@@ -416,6 +427,9 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
                    "count from the first step and the LLM's replace them when they come, so its episodes depend "
                    "on how fast the model answers and do not repeat exactly."), ""]
+    timed_out = _timed_out_text(summary)
+    if timed_out:
+        lines += [timed_out, ""]
     versions = {m: summary[m].get("code_versions", {}) for m in summary}
     if any(set(v) - {"unrecorded"} for v in versions.values()):
         lines += ["Code versions (episodes): " + "; ".join(
@@ -452,7 +466,9 @@ def worlds_table(worlds: dict[str, Sequence[dict]]) -> str:
                       *(_delta(m, table) if m != "fbe" else "" for table in (paired, paired_spl)),
                       _auc_text(s) if s.get("score_auc") is not None else ""]
         lines.append(cells)
-    return "\n".join(_table(header, lines)) + "\n"
+    notes = [text for text in (_timed_out_text({f"{m} ({name})": s for name, (summary, _, _) in per_world.items()
+                                                for m, s in summary.items()}),) if text]
+    return "\n".join(_table(header, lines) + [""] * bool(notes) + notes) + "\n"
 
 
 def _cached(s: dict) -> str:

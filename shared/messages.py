@@ -300,6 +300,7 @@ class MapGrid(Message):
     window_row: NonNegInt
     window_col: NonNegInt
     occupancy: WireArray("uint8", 2, 16 * _MB)
+    without_detections: bool = False  # mapped once its detections had waited too long: timing shaped the map
 
     @model_validator(mode="after")
     def _window_inside_grid(self) -> "MapGrid":
@@ -424,6 +425,9 @@ class EpisodeStatus(Message):
     llm_requests: NonNegInt = 0  # what the scores this planner used in this episode cost
     llm_tokens: NonNegInt = 0
     turn_backs: NonNegInt = 0  # unreached frontier targets left for one behind the robot
+    # steps decided when an input was given up on (scores, map inputs, or a frame's detections came too late):
+    # in lockstep with a scores wait, any such step means the episode depended on the machine's speed
+    timed_out_steps: NonNegInt = 0
 
 
 class EpisodeResult(Message):

@@ -151,7 +151,7 @@ class MappingService(ServiceShell):
         clusters = cluster_instances(instances, threshold_m=self.settings.cluster_threshold_m,
                                      linkage=self.settings.cluster_linkage)[:MAX_CLUSTERS]
         t_clusters = time.perf_counter()
-        self._publish(frame, pose, frontiers, clusters, instances)
+        self._publish(frame, pose, frontiers, clusters, instances, without_detections=detections is None)
         t_done = time.perf_counter()
         for stage, seconds in (("integrate", t_integrated - started), ("frontiers", t_frontiers - t_integrated),
                                ("clusters", t_clusters - t_frontiers), ("publish", t_done - t_clusters)):
@@ -171,7 +171,8 @@ class MappingService(ServiceShell):
         m.known_box = (max(0, min(r0, int(row) - reach)), min(spec.rows, max(r1, int(row) + reach + 1)),
                        max(0, min(c0, int(col) - reach)), min(spec.cols, max(c1, int(col) + reach + 1)))
 
-    def _publish(self, frame: Frame, pose: Pose2D, frontiers: list, clusters: list, instances: list) -> None:
+    def _publish(self, frame: Frame, pose: Pose2D, frontiers: list, clusters: list, instances: list, *,
+                 without_detections: bool = False) -> None:
         m = self.map
         publish = self.ctx.publish
         common = {"episode_id": m.episode_id, "frame_id": frame.frame_id}
@@ -188,7 +189,8 @@ class MappingService(ServiceShell):
                           for c in clusters], **common)
         r0, r1, c0, c1 = m.known_box
         publish(Stream.MAP_GRID, MapGrid, pose=WirePose.of(pose), grid=GridInfo.of(m.grid.spec), window_row=r0,
-                window_col=c0, occupancy=np.ascontiguousarray(m.grid.cells[r0:r1, c0:c1]), **common)
+                window_col=c0, occupancy=np.ascontiguousarray(m.grid.cells[r0:r1, c0:c1]),
+                without_detections=without_detections, **common)
         publish(Stream.FRONTIERS, Frontiers, goal_sighted=bool(goal_points),
                 frontiers=[FrontierInfo(id=f.id, centroid_x_m=float(f.centroid_xy[0]),
                                         centroid_y_m=float(f.centroid_xy[1]), size_cells=int(f.size_cells),

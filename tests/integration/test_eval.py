@@ -30,6 +30,9 @@ def test_inproc_and_processes_topologies_give_identical_episodes_and_a_rerun_ski
     jobs = episode_jobs("procedural", 2, seed=7, houses_dir=None)
     for topology in ("processes", "inproc"):
         run_eval(methods, jobs, tmp_path / topology, scores_wait_s=60, max_steps=120, topology=topology)
+    for topology in ("processes", "inproc"):  # checked first: a step decided on a timeout explains a mismatch
+        timed_out = {r["job"]: r["timed_out_steps"] for r in map(json.loads, (tmp_path / topology / "results.jsonl").open())}
+        assert set(timed_out.values()) == {0}, (topology, timed_out)
     processes, inproc = _rows(tmp_path / "processes" / "results.jsonl"), _rows(tmp_path / "inproc" / "results.jsonl")
     assert len(processes) == 4 and processes == inproc
 
