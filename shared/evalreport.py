@@ -466,9 +466,9 @@ def worlds_table(worlds: dict[str, Sequence[dict]]) -> str:
                       *(_delta(m, table) if m != "fbe" else "" for table in (paired, paired_spl)),
                       _auc_text(s) if s.get("score_auc") is not None else ""]
         lines.append(cells)
-    notes = [text for text in (_timed_out_text({f"{m} ({name})": s for name, (summary, _, _) in per_world.items()
-                                                for m, s in summary.items()}),) if text]
-    return "\n".join(_table(header, lines) + [""] * bool(notes) + notes) + "\n"
+    timed_out = _timed_out_text({f"{m} ({name})": s for name, (summary, _, _) in per_world.items()
+                                 for m, s in summary.items()})
+    return "\n".join(_table(header, lines) + (["", timed_out] if timed_out else [])) + "\n"
 
 
 def _cached(s: dict) -> str:
