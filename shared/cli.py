@@ -266,12 +266,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if args.world == "gibson" and houses is None:
             houses = Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap"))
         jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
-        if args.turn is not None and args.turn < 1:
-            raise EvalError(f"--turn is a number of episodes, at least 1, not {args.turn}")
+        run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps,
+                 topology=args.topology, plot_episodes=args.plot_episodes, turn=args.turn)
     except EvalError as exc:
         raise SystemExit(f"lfg eval: {exc}") from None
-    run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps,
-             topology=args.topology, plot_episodes=args.plot_episodes, turn=args.turn)
     report = write_report(out / "results.jsonl", out, title=f"LFG-Nav eval: {args.world}, {len(jobs)} episodes")
     print(json.dumps({"out": str(out), "episodes": report["episodes"],
                       "success": {m: round(s["success"]["mean"], 4) for m, s in report["methods"].items()},

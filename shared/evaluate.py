@@ -179,7 +179,7 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
              turn: int | None = None) -> ResultsLog:
     """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method and turn."""
     if turn is not None and turn < 1:
-        raise EvalError(f"a turn is at least 1 episode, not {turn}")
+        raise EvalError(f"--turn is a number of episodes, at least 1, not {turn}")  # checked before any stack starts
     results = ResultsLog(out_dir / "results.jsonl")
     total = len(methods) * len(jobs)
     progress = tqdm(total=total, initial=sum(1 for m in methods for j in jobs if (m.label, j.key) in results.done),

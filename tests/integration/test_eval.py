@@ -33,8 +33,8 @@ def test_inproc_and_processes_topologies_give_identical_episodes_and_a_rerun_ski
     processes, inproc = _rows(tmp_path / "processes" / "results.jsonl"), _rows(tmp_path / "inproc" / "results.jsonl")
     # a row with a step decided on a timeout says it depended on timing (seen in CI: a frame mapped without its
     # detections at a stack's start); the claim is that every other lockstep row is the same in both topologies
-    timed_out = {key for topology in ("processes", "inproc") for r in map(json.loads, (tmp_path / topology /
-                 "results.jsonl").open()) if r["timed_out_steps"] for key in [(r["method"], r["job"])]}
+    timed_out = {(r["method"], r["job"]) for topology in ("processes", "inproc")
+                 for r in map(json.loads, (tmp_path / topology / "results.jsonl").open()) if r["timed_out_steps"]}
     assert len(processes) == len(inproc) == 4 and len(timed_out) <= 1, timed_out
     assert {k: v for k, v in processes.items() if k not in timed_out} == \
         {k: v for k, v in inproc.items() if k not in timed_out}
