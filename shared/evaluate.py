@@ -250,6 +250,7 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                        "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
                        "turn_backs": status.get("turn_backs"),  # None: the planner's status never came
                        "timed_out_steps": status.get("timed_out_steps"),  # > 0: timing shaped the episode
+                       "timed_out_by": status.get("timed_out_by"),  # which inputs were given up on, in steps
                        "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed, "topology": topology,
                        "cluster_threshold_m": m.cluster_threshold_m, "code_version": code_version(),
                        "score_audit": audited}  # [truth, pos, neg] per scored cluster; None: nothing scores

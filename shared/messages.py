@@ -415,6 +415,9 @@ class Subgoal(Message):
     frontier_count: NonNegInt
 
 
+TimeoutKind = Literal["scores", "inputs", "detections"]
+
+
 class EpisodeStatus(Message):
     kind: ClassVar[str] = "status"
     episode_id: EpisodeId
@@ -428,6 +431,8 @@ class EpisodeStatus(Message):
     # steps decided when an input was given up on (scores, map inputs, or a frame's detections came too late):
     # in lockstep with a scores wait, any such step means the episode depended on the machine's speed
     timed_out_steps: NonNegInt = 0
+    # of those, how many gave up on each input (a step may give up on two)
+    timed_out_by: Annotated[dict[TimeoutKind, NonNegInt], Field(max_length=3)] = Field(default_factory=dict)
 
 
 class EpisodeResult(Message):

@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 MAX_GOAL_POINTS = 64
 MAX_CLUSTERS = 128
+EARLY_DETECTIONS_EPISODES = 4  # episodes whose detections may wait for their first frame
 
 
 @dataclass
@@ -64,6 +65,9 @@ class MappingService(ServiceShell):
         self.finished: set[str] = set()
         self.frames: dict[int, _PendingFrame] = {}
         self.detections: dict[int, Detections] = {}
+        # detections can overtake the first frame of their episode: perception answers within milliseconds,
+        # and the router forwards the large frame to mapping on its own; they wait here for it
+        self.early_detections: dict[str, dict[int, Detections]] = {}
         self.timing_s = {"integrate": 0.0, "frontiers": 0.0, "clusters": 0.0, "publish": 0.0}
         self.processed = 0
         self.last_counts: dict[str, Any] = {}
@@ -74,6 +78,8 @@ class MappingService(ServiceShell):
         self.missing_detections = Counter("lfg_mapping_frames_without_detections_total",
                                           "Frames mapped without their detections (timeout)", registry=ctx.registry)
         self.stale = Counter("lfg_mapping_stale_inputs_total", "Inputs of a finished episode", registry=ctx.registry)
+        self.early = Counter("lfg_mapping_early_detections_total",
+                             "Detections that came before the first frame of their episode", registry=ctx.registry)
         ctx.subscribe(Stream.TASK, self.on_task)
         ctx.subscribe(Stream.FRAME, self.on_frame)
         ctx.subscribe(Stream.DETECTIONS, self.on_detections)
@@ -97,7 +103,7 @@ class MappingService(ServiceShell):
         self.map = EpisodeMap(episode_id, OccupancyGrid(spec), InstanceMap(self.settings.merge_radius_m),
                               known_box=(spec.rows, 0, spec.cols, 0), goal=self.goals.get(episode_id))
         self.frames.clear()
-        self.detections.clear()
+        self.detections = self.early_detections.pop(episode_id, {})
         log.info("new episode map", extra={"episode_id": episode_id, "goal": self.map.goal})
         return self.map
 
@@ -108,8 +114,14 @@ class MappingService(ServiceShell):
         self._process_ready()
 
     def on_detections(self, detections: Detections) -> None:
-        if self.map is None or detections.episode_id != self.map.episode_id:
+        if detections.episode_id in self.finished:
             self.stale.inc()
+            return
+        if self.map is None or detections.episode_id != self.map.episode_id:
+            self.early.inc()
+            self.early_detections.setdefault(detections.episode_id, {})[detections.frame_id] = detections
+            while len(self.early_detections) > EARLY_DETECTIONS_EPISODES:  # episodes that never started: forget
+                del self.early_detections[next(iter(self.early_detections))]
             return
         if detections.frame_id <= self.map.last_frame_id:
             self.stale.inc()  # its frame was already mapped (it waited too long): nothing to join it with

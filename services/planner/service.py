@@ -78,6 +78,7 @@ class EpisodePlan:
     last_explore_target: tuple[float, float] | None = None  # survives the recovery turns in between
     turn_backs: int = 0  # unreached targets left for one behind the robot (scoring.turns_back)
     timed_out_steps: int = 0  # decided without an input that was waited for (EpisodeStatus.timed_out_steps)
+    timed_out_by: dict[str, int] = field(default_factory=dict)  # "scores" / "inputs" / "detections" -> steps
     scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> llm service's (pos, neg)
     local_scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> on-robot embedding
     locally_scored_sets: set[str] = field(default_factory=set)
@@ -270,19 +271,23 @@ class PlannerService(ServiceShell):
             if slot.map_complete_s is not None:
                 if now_s - slot.map_complete_s > self.settings.scores_wait_s:
                     self.scores_wait_timeouts.inc()
-                    self._decide(frame_id, timed_out=True)
+                    self._decide(frame_id, timed_out="scores")
             elif now_s - slot.first_arrival_s > self.settings.inputs_wait_s and slot.grid is not None \
                     and slot.frontiers is not None:
                 self.incomplete.inc()
-                self._decide(frame_id, timed_out=True)
+                self._decide(frame_id, timed_out="inputs")
 
     # ------------------------------------------------------------------ decision
 
-    def _decide(self, frame_id: int, timed_out: bool = False) -> None:
+    def _decide(self, frame_id: int, timed_out: str | None = None) -> None:
+        """`timed_out` names the input the step stopped waiting for ("scores" or "inputs")."""
         plan = self.plan
         slot = self.inputs.pop(frame_id)
-        if timed_out or slot.grid.without_detections:
+        given_up = ([timed_out] if timed_out else []) + (["detections"] if slot.grid.without_detections else [])
+        if given_up:
             plan.timed_out_steps += 1
+            for kind in given_up:
+                plan.timed_out_by[kind] = plan.timed_out_by.get(kind, 0) + 1
         # older frames can no longer be acted on: the robot has moved on
         for old in [f for f in self.inputs if f < frame_id]:
             del self.inputs[old]
@@ -328,7 +333,8 @@ class PlannerService(ServiceShell):
         publish(Stream.SUBGOAL, Subgoal, **subgoal, **common)
         publish(Stream.STATUS, EpisodeStatus, steps=plan.steps, path_length_m=plan.path_length_m,
                 outcome=plan.outcome, llm_requests=plan.llm_requests, llm_tokens=plan.llm_tokens,
-                turn_backs=plan.turn_backs, timed_out_steps=plan.timed_out_steps, **common)
+                turn_backs=plan.turn_backs, timed_out_steps=plan.timed_out_steps,
+                timed_out_by=plan.timed_out_by, **common)
         plan.last_subgoal = subgoal
 
     def _choose(self, slot: _StepInputs, pose: Pose2D, full_spec: GridSpec) -> tuple[Action, dict[str, Any]]:

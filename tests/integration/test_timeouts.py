@@ -1,5 +1,5 @@
 """Steps decided on a timeout are counted per episode, so a lockstep result that depended on the machine's
-speed says so (EpisodeStatus.timed_out_steps, each eval row's timed_out_steps)."""
+speed says so (EpisodeStatus.timed_out_steps and timed_out_by, and the eval rows)."""
 
 from __future__ import annotations
 
@@ -31,6 +31,7 @@ def test_frames_mapped_without_their_detections_count_as_timed_out_steps():
     steps, status = _episode("to-nodet", ("sim", "mapping", "planner"),
                              {"LFG_PLANNER_POLICY": "fbe", "LFG_MAPPING_DETECTIONS_WAIT_S": "0.1"})
     assert steps > 0 and status["timed_out_steps"] == status["planner_steps"]
+    assert status["timed_out_by"] == {"detections": status["planner_steps"]}
 
 
 def test_a_scores_wait_that_runs_out_counts_and_a_healthy_lockstep_counts_nothing():
@@ -38,5 +39,6 @@ def test_a_scores_wait_that_runs_out_counts_and_a_healthy_lockstep_counts_nothin
     _, starved = _episode("to-noscores", ("sim", "perception", "mapping", "planner"),
                           {"LFG_PLANNER_POLICY": "lfg", "LFG_PLANNER_SCORES_WAIT_S": "0.2"})
     assert 0 < starved["timed_out_steps"] <= starved["planner_steps"]
+    assert starved["timed_out_by"] == {"scores": starved["timed_out_steps"]}
     _, healthy = _episode("to-fbe", ("sim", "perception", "mapping", "planner"), {"LFG_PLANNER_POLICY": "fbe"})
-    assert healthy["planner_steps"] > 0 and healthy["timed_out_steps"] == 0
+    assert healthy["planner_steps"] > 0 and healthy["timed_out_steps"] == 0 and healthy["timed_out_by"] == {}

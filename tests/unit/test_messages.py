@@ -9,8 +9,8 @@ import pytest
 from shared.actions import Action
 from shared.geometry import CameraModel, GridSpec, Pose2D
 from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_key, robot_of, stream_of
-from shared.messages import (ActionCommand, CameraInfo, DecodeError, Frame, GridInfo, MapGrid, WirePose, decode,
-                             encode, stream_types)
+from shared.messages import (ActionCommand, CameraInfo, DecodeError, EpisodeStatus, Frame, GridInfo, MapGrid,
+                             WirePose, decode, encode, stream_types)
 
 
 def make_frame(**overrides) -> Frame:
@@ -74,6 +74,14 @@ def test_unknown_schema_version_is_rejected():
 def test_nan_pose_is_rejected():
     with pytest.raises(DecodeError, match="pose.x_m"):
         decode(tamper(make_frame(), pose={"x_m": math.nan, "y_m": 0.0, "yaw_rad": 0.0}), Frame)
+
+
+def test_status_names_only_known_inputs_it_gave_up_on():
+    status = EpisodeStatus(robot_id="r1", seq=1, stamp_s=1.0, episode_id="e1", frame_id=3, steps=3,
+                           path_length_m=0.5, outcome="running", timed_out_steps=1, timed_out_by={"detections": 1})
+    assert decode(encode(status), EpisodeStatus).timed_out_by == {"detections": 1}
+    with pytest.raises(DecodeError, match="timed_out_by"):
+        decode(tamper(status, timed_out_by={"patience": 1}), EpisodeStatus)
 
 
 def test_array_whose_bytes_do_not_match_its_shape_is_rejected():
