@@ -197,8 +197,18 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
             "cluster_threshold_m": _threshold_of(method, group),
             "code_versions": _code_versions(group),
             "timed_out_episodes": sum(1 for r in group if (r.get("timed_out_steps") or 0) > 0),
+            "timed_out_by": _timed_out_by(group),
         }
     return summary
+
+
+def _timed_out_by(rows: Sequence[dict]) -> dict[str, int]:
+    """Steps given up per input over the rows that say which (rows before `timed_out_by` do not)."""
+    totals: dict[str, int] = {}
+    for row in rows:
+        for kind, steps in (row.get("timed_out_by") or {}).items():
+            totals[kind] = totals.get(kind, 0) + steps
+    return dict(sorted(totals.items()))
 
 
 def _timed_out_text(summary: dict[str, dict]) -> str:
@@ -206,8 +216,13 @@ def _timed_out_text(summary: dict[str, dict]) -> str:
     counts = {m: s.get("timed_out_episodes", 0) for m, s in summary.items()}
     if not any(counts.values()):
         return ""
+
+    def kinds(m: str) -> str:
+        by = summary[m].get("timed_out_by") or {}
+        return f" (steps given up on {', '.join(f'{kind} {steps}' for kind, steps in by.items())})" if by else ""
+
     return ("Episodes with a step decided on a timeout (an input given up on; in lockstep their results depend on "
-            "the machine's speed): " + ", ".join(f"{m} {n} of {summary[m]['episodes']}"
+            "the machine's speed): " + ", ".join(f"{m} {n} of {summary[m]['episodes']}{kinds(m)}"
                                                  for m, n in counts.items() if n) + ".")
 
 

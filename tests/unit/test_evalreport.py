@@ -569,10 +569,13 @@ def test_eval_table_command_merges_each_worlds_folders_and_leaves_out_an_empty_w
 
 def test_episodes_with_a_step_decided_on_a_timeout_are_counted_and_warned_about():
     rows = [make_row("fbe", "a", 0, True, timed_out_steps=0), make_row("fbe", "a", 1, True),
-            make_row("lfg", "a", 0, True, timed_out_steps=3), make_row("lfg", "a", 1, False, timed_out_steps=0)]
+            make_row("lfg", "a", 0, True, timed_out_steps=3, timed_out_by={"scores": 2, "detections": 1}),
+            make_row("lfg", "a", 1, False, timed_out_steps=0, timed_out_by={}),
+            make_row("lfg", "a", 2, True, timed_out_steps=1)]  # a row from before timed_out_by
     summary = summarise(rows)
-    assert (summary["fbe"]["timed_out_episodes"], summary["lfg"]["timed_out_episodes"]) == (0, 1)
-    assert "decided on a timeout" in markdown_summary(summary, title="t") and "lfg 1 of 2" in \
-        markdown_summary(summary, title="t")
-    assert "lfg (Gibson) 1 of 2" in worlds_table({"Gibson": rows})
+    assert (summary["fbe"]["timed_out_episodes"], summary["lfg"]["timed_out_episodes"]) == (0, 2)
+    assert summary["lfg"]["timed_out_by"] == {"detections": 1, "scores": 2} and summary["fbe"]["timed_out_by"] == {}
+    assert "decided on a timeout" in markdown_summary(summary, title="t") and \
+        "lfg 2 of 3 (steps given up on detections 1, scores 2)" in markdown_summary(summary, title="t")
+    assert "lfg (Gibson) 2 of 3 (steps given up on detections 1, scores 2)" in worlds_table({"Gibson": rows})
     assert "timeout" not in markdown_summary(summarise(rows[:2]), title="t") + worlds_table({"Gibson": rows[:2]})
