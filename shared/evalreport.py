@@ -204,10 +204,9 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
 
 def _timed_out_by(rows: Sequence[dict]) -> dict[str, int]:
     """Steps given up per input over the rows that say which (rows before `timed_out_by` do not)."""
-    totals: dict[str, int] = {}
+    totals: collections.Counter[str] = collections.Counter()
     for row in rows:
-        for kind, steps in (row.get("timed_out_by") or {}).items():
-            totals[kind] = totals.get(kind, 0) + steps
+        totals.update(row.get("timed_out_by") or {})
     return dict(sorted(totals.items()))
 
 
