@@ -9,7 +9,7 @@ import queue
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Generic, TypeVar
 
 import zenoh
 
@@ -105,3 +105,31 @@ class Inbox:
 
     def depth(self) -> int:
         return self._queue.qsize()
+
+
+T = TypeVar("T")
+
+
+class EarlyInputs(Generic[T]):
+    """Inputs that overtook the start of their episode (they came by another route than the message that
+    opens it), kept until it starts; only for the last few episodes, as one that never starts must not keep
+    them forever."""
+
+    def __init__(self, max_episodes: int) -> None:
+        self.max_episodes = max_episodes
+        self._held: dict[str, list[T]] = {}
+
+    def keep(self, episode_id: str, item: T) -> None:
+        self._held.setdefault(episode_id, []).append(item)
+        while len(self._held) > self.max_episodes:  # the oldest episode first
+            del self._held[next(iter(self._held))]
+
+    def take(self, episode_id: str) -> list[T]:
+        """What was kept for the episode, oldest first; nothing is kept for it afterwards."""
+        return self._held.pop(episode_id, [])
+
+    def __contains__(self, episode_id: object) -> bool:
+        return episode_id in self._held
+
+    def __len__(self) -> int:
+        return len(self._held)

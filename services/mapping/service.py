@@ -22,6 +22,7 @@ from services.mapping.clusters import cluster_instances
 from services.mapping.frontiers import extract_frontiers
 from services.mapping.grid import OccupancyGrid, grid_spec_around
 from services.mapping.instances import InstanceMap
+from shared.bus import EarlyInputs
 from shared.config import MappingSettings
 from shared.geometry import CameraModel, Pose2D
 from shared.keys import Stream
@@ -67,7 +68,7 @@ class MappingService(ServiceShell):
         self.detections: dict[int, Detections] = {}
         # detections can overtake the first frame of their episode: perception answers within milliseconds,
         # and the router forwards the large frame to mapping on its own; they wait here for it
-        self.early_detections: dict[str, dict[int, Detections]] = {}
+        self.early_detections: EarlyInputs[Detections] = EarlyInputs(EARLY_DETECTIONS_EPISODES)
         self.timing_s = {"integrate": 0.0, "frontiers": 0.0, "clusters": 0.0, "publish": 0.0}
         self.processed = 0
         self.last_counts: dict[str, Any] = {}
@@ -103,7 +104,7 @@ class MappingService(ServiceShell):
         self.map = EpisodeMap(episode_id, OccupancyGrid(spec), InstanceMap(self.settings.merge_radius_m),
                               known_box=(spec.rows, 0, spec.cols, 0), goal=self.goals.get(episode_id))
         self.frames.clear()
-        self.detections = self.early_detections.pop(episode_id, {})
+        self.detections = {d.frame_id: d for d in self.early_detections.take(episode_id)}
         log.info("new episode map", extra={"episode_id": episode_id, "goal": self.map.goal})
         return self.map
 
@@ -119,9 +120,7 @@ class MappingService(ServiceShell):
             return
         if self.map is None or detections.episode_id != self.map.episode_id:
             self.early.inc()
-            self.early_detections.setdefault(detections.episode_id, {})[detections.frame_id] = detections
-            while len(self.early_detections) > EARLY_DETECTIONS_EPISODES:  # episodes that never started: forget
-                del self.early_detections[next(iter(self.early_detections))]
+            self.early_detections.keep(detections.episode_id, detections)
             return
         if detections.frame_id <= self.map.last_frame_id:
             self.stale.inc()  # its frame was already mapped (it waited too long): nothing to join it with

@@ -26,12 +26,13 @@ from services.planner.control import REACHED_M, CollisionMonitor, GoalApproach, 
 from services.planner.pathing import DistanceField, PathingError, traversable_mask
 from services.planner.scoring import ScoringParams, choose_frontier, choose_frontier_toward_cluster, turns_back
 from shared.actions import Action
+from shared.bus import EarlyInputs
 from shared.config import PlannerSettings
 from shared.embedding import EmbeddingScorer, checked_embedding_settings, load_embedding_scorer
 from shared.geometry import UNKNOWN, GridSpec, Pose2D
 from shared.keys import Stream
 from shared.messages import (ActionCommand, Clusters, EpisodeStatus, Frontiers, GoalSighting, MapGrid, Scores,
-                             Subgoal, Task)
+                             Subgoal, Task, TimeoutKind)
 from shared.runner import ServiceContext, ServiceShell
 
 log = logging.getLogger(__name__)
@@ -78,7 +79,7 @@ class EpisodePlan:
     last_explore_target: tuple[float, float] | None = None  # survives the recovery turns in between
     turn_backs: int = 0  # unreached targets left for one behind the robot (scoring.turns_back)
     timed_out_steps: int = 0  # decided without an input that was waited for (EpisodeStatus.timed_out_steps)
-    timed_out_by: dict[str, int] = field(default_factory=dict)  # "scores" / "inputs" / "detections" -> steps
+    timed_out_by: dict[TimeoutKind, int] = field(default_factory=dict)  # steps per input given up on
     scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> llm service's (pos, neg)
     local_scores: dict[str, tuple[float, float]] = field(default_factory=dict)  # cluster key -> on-robot embedding
     locally_scored_sets: set[str] = field(default_factory=set)
@@ -111,7 +112,7 @@ class PlannerService(ServiceShell):
         # Scores can overtake the first map message of their episode (they come by another route, from
         # the llm service): kept until the episode's plan exists, or a lockstep step would wait for them
         # until its scores wait ran out.
-        self.early_scores: dict[str, list[Scores]] = {}
+        self.early_scores: EarlyInputs[Scores] = EarlyInputs(EARLY_SCORES_EPISODES)
         self.inputs: dict[int, _StepInputs] = {}
         self.uses_scores = settings.policy != "fbe"
         self.waits_for_scores = self.uses_scores and settings.scores_wait_s > 0
@@ -176,7 +177,7 @@ class PlannerService(ServiceShell):
             self.plan = EpisodePlan(episode_id, goal=self.goals.get(episode_id))
             self.inputs.clear()
             self.collisions.reset()
-            for early in self.early_scores.pop(episode_id, []):
+            for early in self.early_scores.take(episode_id):
                 self._take_scores(early)
         if frame_id in self.plan.decided or self.plan.outcome != "running":
             self.stale.inc()
@@ -243,9 +244,7 @@ class PlannerService(ServiceShell):
             return
         if plan is None or message.episode_id != plan.episode_id:
             self.scores_received.labels("early").inc()
-            self.early_scores.setdefault(message.episode_id, []).append(message)
-            while len(self.early_scores) > EARLY_SCORES_EPISODES:  # episodes that never started: forget
-                del self.early_scores[next(iter(self.early_scores))]
+            self.early_scores.keep(message.episode_id, message)
             return
         self._take_scores(message)
         for frame_id in sorted(self.inputs):
@@ -279,7 +278,7 @@ class PlannerService(ServiceShell):
 
     # ------------------------------------------------------------------ decision
 
-    def _decide(self, frame_id: int, timed_out: str | None = None) -> None:
+    def _decide(self, frame_id: int, timed_out: TimeoutKind | None = None) -> None:
         """`timed_out` names the input the step stopped waiting for ("scores" or "inputs")."""
         plan = self.plan
         slot = self.inputs.pop(frame_id)
