@@ -184,17 +184,19 @@ def _cmd_eval_speed(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_llm_bias(args: argparse.Namespace) -> int:
-    from services.llm.cache import position_profile
+def _cmd_llm_cache(args: argparse.Namespace) -> int:
+    """`lfg llm-bias` and `lfg llm-audit`: one JSON line per variant (and set size) of a cached-answers study."""
+    from services.llm.cache import position_profile, reasoning_audit
 
     path = Path(args.cache)
     path = path / "llm-cache.sqlite" if path.is_dir() else path
     try:
-        profile = position_profile(path, max_clusters=args.max_clusters)
+        lines = (position_profile(path, max_clusters=args.max_clusters) if args.command == "llm-bias"
+                 else reasoning_audit(path))
     except (FileNotFoundError, ValueError, sqlite3.Error) as exc:
-        print(f"lfg llm-bias: {exc}", file=sys.stderr)
+        print(f"lfg {args.command}: {exc}", file=sys.stderr)
         return 2
-    for line in profile:
+    for line in lines:
         print(json.dumps(line), flush=True)
     return 0
 
@@ -334,7 +336,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("llm-bias", help="mean pos and neg of cached answers by the place a cluster had in the prompt")
     p.add_argument("cache", help="an answer cache (.sqlite) or an eval folder holding llm-cache.sqlite")
     p.add_argument("--max-clusters", type=int, default=6, help="pool larger sets into this size")
-    p.set_defaults(fn=_cmd_llm_bias)
+    p.set_defaults(fn=_cmd_llm_cache)
+
+    p = sub.add_parser("llm-audit", help="share of cached reasonings naming a cluster not shown or the example's object")
+    p.add_argument("cache", help="an answer cache (.sqlite) or an eval folder holding llm-cache.sqlite")
+    p.set_defaults(fn=_cmd_llm_cache)
 
     p = sub.add_parser("eval-report", help="one report from the results of several evals (e.g. a sweep run apart)")
     p.add_argument("sources", nargs="+", metavar="FOLDER[:OLD=NEW,...]",

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sqlite3
 import threading
 import time
 from pathlib import Path
 from typing import Any
+
+from services.llm.prompts import EXAMPLE_GOAL
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS answers (
@@ -88,6 +91,50 @@ class AnswerCache:
             self._db = None
 
 
+def _cached_rows(path: Path, columns: str) -> list[tuple]:
+    """Every answer's `columns`, read-only: a running service may be writing the same file."""
+    if not path.is_file():
+        raise FileNotFoundError(f"no answer cache at {path}")
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        return db.execute(f"SELECT {columns} FROM answers ORDER BY variant").fetchall()
+    finally:
+        db.close()
+
+
+_CLUSTER_NUMBER = re.compile(r"\bclusters?\s+(\d+)", re.IGNORECASE)
+
+
+def reasoning_audit(path: Path, example_goal: str = EXAMPLE_GOAL) -> list[dict[str, Any]]:
+    """Per variant, how often the kept reasonings name a cluster the prompt did not show, or the example's goal.
+
+    The positions and AUCs say the small model's votes carry no meaning; this says whether its reasoning
+    even reads the question: a "cluster 5" in a set of three, or the few-shot example's object in place
+    of the goal, is a reply copied from the example rather than worked out (the example's object counts
+    only where it is neither the goal nor among the labels shown). Only the reasonings the
+    cache keeps (a few per answer, cut short) are read, and only the first number after each "cluster",
+    so both shares are lower bounds.
+    """
+    example = re.compile(rf"\b{re.escape(example_goal)}", re.IGNORECASE)
+    counts: dict[str, dict[str, int]] = {}
+    for variant, goal, clusters, text in _cached_rows(path, "variant, goal, clusters, answer"):
+        shown = len(json.loads(clusters))
+        example_was_shown = bool(example.search(goal) or example.search(clusters))
+        entry = counts.setdefault(variant, {"answers": 0, "reasonings": 0, "unseen_cluster": 0, "example_goal": 0})
+        entry["answers"] += 1
+        for reasoning in json.loads(text).get("reasonings") or []:
+            entry["reasonings"] += 1
+            numbers = [int(n) for n in _CLUSTER_NUMBER.findall(reasoning)]
+            entry["unseen_cluster"] += any(not 1 <= n <= shown for n in numbers)
+            entry["example_goal"] += not example_was_shown and bool(example.search(reasoning))
+
+    def share(entry: dict[str, int], name: str) -> float | None:
+        return round(entry[name] / entry["reasonings"], 3) if entry["reasonings"] else None
+
+    return [{"variant": variant, **entry, "unseen_cluster_share": share(entry, "unseen_cluster"),
+             "example_goal_share": share(entry, "example_goal")} for variant, entry in sorted(counts.items())]
+
+
 def position_profile(path: Path, max_clusters: int = 6) -> list[dict[str, Any]]:
     """Mean pos and neg by the place a cluster had in the prompt, per variant and set size.
 
@@ -98,15 +145,8 @@ def position_profile(path: Path, max_clusters: int = 6) -> list[dict[str, Any]]:
     """
     if max_clusters < 1:
         raise ValueError(f"max_clusters must be at least 1, got {max_clusters}")
-    if not path.is_file():
-        raise FileNotFoundError(f"no answer cache at {path}")
-    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-    try:
-        rows = db.execute("SELECT variant, answer FROM answers ORDER BY variant").fetchall()
-    finally:
-        db.close()
     sums: dict[tuple[str, int], dict[str, Any]] = {}
-    for variant, text in rows:
+    for variant, text in _cached_rows(path, "variant, answer"):
         answer = json.loads(text)
         pos, neg = answer.get("pos") or [], answer.get("neg") or []
         if len(pos) < 2 or len(neg) != len(pos):

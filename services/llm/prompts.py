@@ -167,7 +167,7 @@ _QUESTION: dict[Polarity, str] = {
     "negative": "Which clusters should the robot avoid, because looking for the {goal} there would waste time?",
 }
 
-_EXAMPLE_GOAL = "pillow"
+EXAMPLE_GOAL = "pillow"  # the few-shot example's object; `lfg llm-audit` looks for it in replies
 _EXAMPLE_CLUSTERS: tuple[tuple[str, ...], ...] = (
     ("dishwasher", "oven", "stove"),
     ("bed", "dresser", "nightstand"),
@@ -226,7 +226,7 @@ def polling_messages(goal: str, clusters: Sequence[ClusterDescription], polarity
     example_texts = [", ".join(labels) for labels in _EXAMPLE_CLUSTERS]
     return [
         {"role": "system", "content": system},
-        {"role": "user", "content": _user_turn(_EXAMPLE_GOAL, example_texts, polarity)},
+        {"role": "user", "content": _user_turn(EXAMPLE_GOAL, example_texts, polarity)},
         {"role": "assistant", "content": example_answer},
         {"role": "user", "content": _user_turn(goal_text, [c.text for c in clusters], polarity)},
     ]

@@ -66,6 +66,7 @@ def test_a_cluster_is_as_similar_as_its_best_label(scorer):
 
 def test_label_vectors_are_cached_and_the_same_whatever_was_asked_before(scorer):
     first = scorer.embed("wardrobe").copy()
+    scorer.embed("sink")  # asked here, not left to an earlier test: the test runs alone as well
     misses = scorer.misses
     scorer.score("ottoman", [["wardrobe", "desk lamp"], ["sink"]])
     assert scorer.misses == misses + 2  # ottoman and desk lamp were new; wardrobe and sink came from the cache

@@ -1,4 +1,5 @@
-"""The answer cache's position profile (services/llm/cache.py) and its command, `lfg llm-bias`."""
+"""Studies of the answer cache (services/llm/cache.py): the position profile (`lfg llm-bias`) and the
+reasoning audit (`lfg llm-audit`)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import json
 
 import pytest
 
-from services.llm.cache import AnswerCache, cache_key, position_profile
+from services.llm.cache import AnswerCache, cache_key, position_profile, reasoning_audit
 from shared.cli import main
 
 
@@ -44,3 +45,39 @@ def test_llm_bias_command_reads_an_eval_folder_and_names_a_missing_cache(tmp_pat
     assert "no answer cache" in capsys.readouterr().err
     assert main(["llm-bias", str(tmp_path), "--max-clusters", "0"]) == 2
     assert "at least 1" in capsys.readouterr().err
+
+
+def _fill_reasonings(path, answers: list[tuple[str, str, list[str], list[str]]]) -> None:
+    cache = AnswerCache(path)
+    for i, (variant, goal, clusters, reasonings) in enumerate(answers):
+        cache.put(cache_key(i=i), {"pos": [0.5] * len(clusters), "neg": [0.5] * len(clusters),
+                                   "reasonings": reasonings}, goal=goal, variant=variant, model="m", clusters=clusters)
+    cache.close()
+
+
+def test_audit_counts_reasonings_that_name_unseen_clusters_or_the_example_object(tmp_path):
+    path = tmp_path / "llm-cache.sqlite"
+    _fill_reasonings(path, [
+        ("lfg", "bed", ["bed, chair", "sink"], [
+            "positive: Cluster 1 holds a bed, so it is a bedroom.",            # fine
+            "positive: Cluster 2 is a kitchen and cluster 4 a bathroom.",      # 4 of 2: unseen
+            "negative: The robot is looking for a Pillow; clusters 0 and 1.",  # example object, cluster 0
+        ]),
+        ("lfg", "tv", ["couch, pillow"], ["positive: Cluster 1 has a pillow on a couch."]),  # the pillow was shown
+        ("greedy", "pillow", ["bed"], ["positive: A pillow lies on a bed, cluster 1."]),     # the goal itself
+        ("no-cot", "bed", ["bed"], []),
+    ])
+    audit = {line["variant"]: line for line in reasoning_audit(path, example_goal="pillow")}
+    assert audit["lfg"] == {"variant": "lfg", "answers": 2, "reasonings": 4, "unseen_cluster": 2, "example_goal": 1,
+                            "unseen_cluster_share": 0.5, "example_goal_share": 0.25}
+    assert audit["greedy"]["example_goal"] == 0 and audit["greedy"]["unseen_cluster"] == 0
+    assert audit["no-cot"]["reasonings"] == 0 and audit["no-cot"]["unseen_cluster_share"] is None
+
+
+def test_llm_audit_command_prints_one_line_per_variant_and_names_a_missing_cache(tmp_path, capsys):
+    _fill_reasonings(tmp_path / "llm-cache.sqlite", [("lfg", "toilet", ["sink"], ["positive: cluster 3, a pillow."])])
+    assert main(["llm-audit", str(tmp_path)]) == 0
+    [line] = [json.loads(text) for text in capsys.readouterr().out.splitlines()]
+    assert (line["variant"], line["unseen_cluster"], line["example_goal"]) == ("lfg", 1, 1)
+    assert main(["llm-audit", str(tmp_path / "nowhere.sqlite")]) == 2
+    assert "lfg llm-audit: no answer cache" in capsys.readouterr().err
