@@ -80,7 +80,7 @@ eval-report: $(STAMP)
 		--out runs/eval/report-procedural --title "LFG-Nav eval: generated houses")
 	$(if $(GIBSON_RUNS),$(PY) -m shared.cli eval-report $(GIBSON_RUNS) \
 		--out runs/eval/report-gibson --title "LFG-Nav eval: Gibson houses")
-	$(PY) -m shared.cli eval-table --out runs/eval/report-table.md \
+	$(PY) -m shared.cli eval-table --out runs/eval/report-table.md --into README.md \
 		"generated houses=$(subst $(space),$(comma),$(GENERATED_RUNS))" "Gibson=$(subst $(space),$(comma),$(GIBSON_RUNS))"
 
 # episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with

@@ -235,7 +235,7 @@ def _cmd_eval_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_table(args: argparse.Namespace) -> int:
-    from shared.evalreport import EvalReportError, merge_results, worlds_table
+    from shared.evalreport import EvalReportError, embed_table, merge_results, worlds_table
 
     worlds: dict[str, list[dict]] = {}
     for spec in args.worlds:
@@ -253,6 +253,11 @@ def _cmd_eval_table(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(table, encoding="utf-8")
+    if args.into:
+        try:
+            embed_table(Path(args.into), table)
+        except (OSError, EvalReportError) as exc:
+            raise SystemExit(f"lfg eval-table: {exc}") from None
     print(table, end="", flush=True)
     return 0
 
@@ -353,6 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("worlds", nargs="+", metavar="NAME=FOLDER[,FOLDER...]",
                    help="a world's name and the eval folders (or results.jsonl files) merged for it")
     p.add_argument("--out", help="also write the table to this file")
+    p.add_argument("--into", metavar="MARKDOWN",
+                   help="also put it between the record-table markers of this file (the README)")
     p.set_defaults(fn=_cmd_eval_table)
 
     p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")

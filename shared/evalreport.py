@@ -485,6 +485,21 @@ def worlds_table(worlds: dict[str, Sequence[dict]]) -> str:
     return "\n".join(_table(header, lines) + (["", timed_out] if timed_out else [])) + "\n"
 
 
+TABLE_START = "<!-- record table: lfg eval-table, do not edit by hand -->"
+TABLE_END = "<!-- end of record table -->"
+
+
+def embed_table(path: Path, table: str) -> None:
+    """Put `table` between the record-table markers of a markdown file (the README), so that the
+    table people read is the one the committed rows give, rebuilt rather than typed."""
+    text = path.read_text(encoding="utf-8")
+    start, end = text.find(TABLE_START), text.find(TABLE_END)
+    if start < 0 or end < start:
+        raise EvalReportError("no_markers", f"{path} has no {TABLE_START} ... {TABLE_END} block to fill")
+    body = text[:start] + TABLE_START + "\n" + table.rstrip("\n") + "\n" + text[end:]
+    path.write_text(body, encoding="utf-8")
+
+
 def _cached(s: dict) -> str:
     return f"{s.get('llm_cache_hits_per_episode', 0.0):.1f}"
 

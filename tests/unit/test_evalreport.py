@@ -13,6 +13,8 @@ import pytest
 from scipy import stats
 
 from shared.evalreport import (
+    TABLE_END,
+    TABLE_START,
     EvalReportError,
     Interval,
     load_results,
@@ -562,6 +564,17 @@ def test_eval_table_command_merges_each_worlds_folders_and_leaves_out_an_empty_w
     lines = done.stdout.splitlines()
     assert lines[0].startswith("| method | episodes | Gibson: success |") and "generated" not in lines[0]
     assert [line.split(" | ")[:2] for line in lines[2:]] == [["| fbe", "4"], ["| lfg", "4"]]
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# Results\n\n{TABLE_START}\n| an old table |\n{TABLE_END}\n\nWhat it says.\n")
+    into = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", "--into", str(readme),
+                           f"Gibson={tmp_path / 'base'},{tmp_path / 'llm'}"], capture_output=True, text=True, timeout=120)
+    assert into.returncode == 0, into.stderr
+    assert readme.read_text() == f"# Results\n\n{TABLE_START}\n{done.stdout}{TABLE_END}\n\nWhat it says.\n"
+    readme.write_text("no markers here\n")
+    unmarked = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", "--into", str(readme),
+                               f"Gibson={tmp_path / 'base'}"], capture_output=True, text=True, timeout=120)
+    assert unmarked.returncode != 0 and "no_markers" in unmarked.stderr
+    assert readme.read_text() == "no markers here\n"  # left as it was
     bad = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", str(tmp_path / "base")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "a world is NAME=FOLDER" in bad.stderr
