@@ -283,11 +283,15 @@ def _episode_key(row: dict, index: int) -> tuple[str, str, int]:
     return str(_field(row, "house", index)), episode_id, int(_field(row, "seed", index))
 
 
-def paired_differences(rows: Sequence[dict], baseline: str = "fbe",
-                       metric: str = "success") -> dict[str, Interval]:
+def paired_differences(rows: Sequence[dict], baseline: str = "fbe", metric: str = "success",
+                       resamples: int = 2000, seed: int = 0) -> dict[str, Interval]:
     """Mean per-episode gain over the baseline on shared episodes, which cancels out house difficulty:
     for success with Newcombe's paired-proportion interval, otherwise with a t interval on the differences.
 
+    Both treat episodes as independent, which episodes of one house are not (the same rooms, often the
+    same clusters and scores). Where a house holds several shared episodes (Gibson: 4 each), the interval
+    is widened to cover a percentile bootstrap over houses as well; the episode-level interval is kept
+    inside it because a bootstrap of few, discrete differences can shrink to a point.
     If one method ran the same episode twice, its later row counts.
     """
     per_method: dict[str, dict[tuple[str, str, int], float]] = {}
@@ -306,10 +310,29 @@ def paired_differences(rows: Sequence[dict], baseline: str = "fbe",
             continue
         ours, theirs = [scores[k] for k in shared_keys], [reference[k] for k in shared_keys]
         if metric == "success":
-            differences[method] = paired_proportion_difference(ours, theirs)
+            interval = paired_proportion_difference(ours, theirs)
         else:
-            differences[method] = mean_interval([a - b for a, b in zip(ours, theirs)], clip_to_unit=False)
+            interval = mean_interval([a - b for a, b in zip(ours, theirs)], clip_to_unit=False)
+        by_house: dict[str, list[float]] = {}
+        for key, a, b in zip(shared_keys, ours, theirs):
+            by_house.setdefault(key[0], []).append(a - b)
+        if len(by_house) < len(shared_keys):
+            low, high = house_bootstrap(list(by_house.values()), resamples=resamples, seed=seed)
+            interval = Interval(interval.mean, min(interval.low, low), max(interval.high, high))
+        differences[method] = interval
     return differences
+
+
+def house_bootstrap(groups: Sequence[Sequence[float]], resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile bootstrap of the mean over all values, drawing whole groups (houses) with replacement."""
+    if not groups or not all(groups):
+        raise EvalReportError("empty", "a house bootstrap needs houses with at least one value each")
+    sums = np.array([sum(g) for g in groups], dtype=np.float64)
+    counts = np.array([len(g) for g in groups], dtype=np.float64)
+    draws = np.random.default_rng(seed).integers(0, len(groups), size=(resamples, len(groups)))
+    means = sums[draws].sum(axis=1) / counts[draws].sum(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    return float(low), float(high)
 
 
 def paired_proportion_difference(ours: Sequence[float], theirs: Sequence[float]) -> Interval:

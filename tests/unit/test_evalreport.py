@@ -17,6 +17,7 @@ from shared.evalreport import (
     TABLE_START,
     EvalReportError,
     Interval,
+    house_bootstrap,
     load_results,
     markdown_summary,
     mean_interval,
@@ -345,6 +346,48 @@ def test_paired_differences_on_another_metric():
     rows += [make_row("lfg", "h", i, False, spl=s) for i, s in enumerate([0.3, 0.4, 0.5])]
     interval = paired_differences(rows, metric="spl")["lfg"]
     assert interval.mean == pytest.approx(0.2)
+
+
+def test_gains_that_come_from_a_few_houses_are_not_taken_for_a_general_gain():
+    # 10 houses of 4 episodes: FBE fails all 40, the method wins every episode of houses 0 and 1 alone
+    rows = [make_row("fbe", f"h{h}", i, False) for h in range(10) for i in range(4)]
+    rows += [make_row("lfg", f"h{h}", i, h < 2) for h in range(10) for i in range(4)]
+    episode_level = paired_proportion_difference([float(h < 2) for h in range(10) for _ in range(4)], [0.0] * 40)
+    assert episode_level.low > 0  # 8 wins, no loss in 40 episodes, taken as independent
+    interval = paired_differences(rows)["lfg"]
+    assert interval.mean == pytest.approx(0.2)
+    assert interval.low <= 0 < interval.high  # 8 of 10 houses gain nothing: a draw without houses 0 and 1 is common
+    assert interval.high >= episode_level.high
+    # the same 8 wins spread over 40 houses of one episode each: nothing to widen for
+    spread = [make_row("fbe", f"h{i}", 0, False) for i in range(40)]
+    spread += [make_row("lfg", f"h{i}", 0, i < 8) for i in range(40)]
+    assert paired_differences(spread)["lfg"] == episode_level
+
+
+def test_the_house_bootstrap_keeps_its_coverage_where_episodes_of_a_house_are_alike():
+    # SPL gains with a house effect as large as the episode noise: 25 houses of 4 episodes, as on Gibson
+    rng = np.random.default_rng(11)
+    true_gain, trials, covered, covered_by_t = 0.05, 300, 0, 0
+    for trial in range(trials):
+        house_effect = rng.normal(0.0, 0.1, 25)
+        rows = []
+        for h in range(25):
+            for i in range(4):
+                rows.append(make_row("fbe", f"h{h}", i, False, spl=0.0))
+                rows.append(make_row("lfg", f"h{h}", i, False, spl=true_gain + house_effect[h] + rng.normal(0.0, 0.1)))
+        interval = paired_differences(rows, metric="spl", resamples=500, seed=trial)["lfg"]
+        covered += interval.low <= true_gain <= interval.high
+        gains = [r["spl"] for r in rows if r["method"] == "lfg"]
+        t = mean_interval(gains, clip_to_unit=False)
+        covered_by_t += t.low <= true_gain <= t.high
+    assert covered / trials >= 0.90  # about 0.93 over 2000 trials (a bootstrap of 25 houses is a little short)
+    assert covered_by_t / trials <= 0.86  # about 0.79: what the episode-level interval alone would have claimed
+
+
+def test_house_bootstrap_refuses_empty_houses():
+    with pytest.raises(EvalReportError, match="empty"):
+        house_bootstrap([[0.1], []])
+    assert house_bootstrap([[0.2, 0.2], [0.2]]) == (pytest.approx(0.2), pytest.approx(0.2))
 
 
 # --------------------------------------------------------------------------------------------- markdown
