@@ -56,6 +56,19 @@ def next_action(pose: Pose2D, path_xy: np.ndarray, lookahead_m: float = LOOKAHEA
     heading to follow: TURN_LEFT, which cannot collide and shows the robot its surroundings.
     Never returns STOP: stopping is the goal approach's decision (GoalApproach.should_stop).
     """
+    bearing = path_bearing(pose, path_xy, lookahead_m, reached_m)
+    if bearing is None:
+        return Action.TURN_LEFT
+    error_rad = wrap_angle(bearing - pose.yaw_rad)  # positive: target to the left (CCW)
+    if abs(error_rad) <= math.radians(turn_threshold_deg):
+        return Action.MOVE_FORWARD
+    return Action.TURN_LEFT if error_rad > 0.0 else Action.TURN_RIGHT
+
+
+def path_bearing(pose: Pose2D, path_xy: np.ndarray, lookahead_m: float = LOOKAHEAD_M,
+                 reached_m: float = REACHED_M) -> float | None:
+    """World bearing (rad) from the agent to the first path point at least lookahead_m away (or the last
+    point); None when every point is within reached_m."""
     points = np.asarray(path_xy, dtype=np.float64)
     if points.size == 0:
         raise EmptyPathError("next_action needs a path with at least one point")
@@ -65,12 +78,59 @@ def next_action(pose: Pose2D, path_xy: np.ndarray, lookahead_m: float = LOOKAHEA
     far = np.flatnonzero(gap >= lookahead_m)
     aim = int(far[0]) if far.size else len(points) - 1
     if gap[aim] < reached_m:
-        return Action.TURN_LEFT
-    bearing = math.atan2(points[aim, 1] - pose.y_m, points[aim, 0] - pose.x_m)
-    error_rad = wrap_angle(bearing - pose.yaw_rad)  # positive: target to the left (CCW)
-    if abs(error_rad) <= math.radians(turn_threshold_deg):
-        return Action.MOVE_FORWARD
-    return Action.TURN_LEFT if error_rad > 0.0 else Action.TURN_RIGHT
+        return None
+    return math.atan2(points[aim, 1] - pose.y_m, points[aim, 0] - pose.x_m)
+
+
+@dataclass
+class HeadingEscape:
+    """A way out of a spot where forward steps keep being blocked although the map shows the way open.
+
+    Sliding is off and headings come in 30 deg turns from a random start heading, so a doorway met off its
+    axis, or a corner the map draws a cell too far, can shut the heading the path asks for while another
+    one leads on. The escape tries the headings of this spot in order of their angle to the path's
+    direction, skipping those already blocked here, by turning to one and stepping forward; the spot is
+    the pose of the last blocked step, and a step that moves the robot starts a new spot. None when every
+    heading is blocked here: the robot is wedged and the caller falls back to its recovery.
+    """
+
+    turn_deg: float = 30.0
+    same_spot_m: float = 0.05
+    spot: tuple[float, float] | None = dataclasses.field(default=None, init=False)
+    blocked_yaws: list[float] = dataclasses.field(default_factory=list, init=False)
+
+    def note_blocked(self, pose: Pose2D) -> None:
+        """A forward step from pose (the pose it ended at) moved too little."""
+        if self.spot is None or math.hypot(pose.x_m - self.spot[0], pose.y_m - self.spot[1]) > self.same_spot_m:
+            self.spot, self.blocked_yaws = (pose.x_m, pose.y_m), []
+        self.blocked_yaws.append(pose.yaw_rad)
+
+    def action(self, pose: Pose2D, desired_yaw: float | None) -> Action | None:
+        """The next action of the escape at pose, toward desired_yaw (the robot's heading if None)."""
+        if self.spot is None or math.hypot(pose.x_m - self.spot[0], pose.y_m - self.spot[1]) > self.same_spot_m:
+            self.spot, self.blocked_yaws = (pose.x_m, pose.y_m), []
+        step = math.radians(self.turn_deg)
+        turns = int(round(2 * math.pi / step))
+        desired = pose.yaw_rad if desired_yaw is None else desired_yaw
+        # offsets in turns from the current heading, nearest to the desired heading first; of two as near,
+        # the one left of it (a property of the heading, not of the current one, so the choice holds while
+        # the robot turns to it)
+        def order(k: int) -> tuple[float, bool]:
+            off = wrap_angle(pose.yaw_rad + k * step - desired)
+            return round(abs(off), 6), off < 0
+
+        offsets = sorted(range(-(turns // 2) + 1, turns // 2 + 1), key=order)
+        for k in offsets:
+            yaw = pose.yaw_rad + k * step
+            if any(abs(wrap_angle(yaw - b)) < step / 2 for b in self.blocked_yaws):
+                continue
+            if k == 0:
+                return Action.MOVE_FORWARD
+            return Action.TURN_LEFT if k > 0 else Action.TURN_RIGHT
+        return None
+
+    def reset(self) -> None:
+        self.spot, self.blocked_yaws = None, []
 
 
 @dataclass
@@ -92,6 +152,7 @@ class CollisionMonitor:
     patch_width_m: float = COLLISION_PATCH_WIDTH_M
     patch_growth_m: float = COLLISION_PATCH_GROWTH_M
     stuck_steps: int = dataclasses.field(default=0, init=False)
+    last_blocked: bool = dataclasses.field(default=False, init=False)  # the step just observed was blocked
 
     def __post_init__(self) -> None:
         if min(self.min_progress_m, self.robot_radius_m, self.patch_depth_m, self.patch_width_m) <= 0.0:
@@ -101,12 +162,14 @@ class CollisionMonitor:
 
     def observe(self, prev_pose: Pose2D, action: Action, new_pose: Pose2D, spec: GridSpec) -> np.ndarray:
         """int64 cells [K, 2] to mark as obstacles after this step (empty if it was not blocked)."""
+        self.last_blocked = False
         if action != Action.MOVE_FORWARD:
             return np.empty((0, 2), dtype=np.int64)
         if prev_pose.distance_to(new_pose) >= self.min_progress_m:
             self.stuck_steps = 0
             return np.empty((0, 2), dtype=np.int64)
         self.stuck_steps += 1
+        self.last_blocked = True
         width_m = min(2.0 * self.robot_radius_m, self.patch_width_m + self.patch_growth_m * (self.stuck_steps - 1))
         return self.patch_cells(new_pose, spec, width_m)
 
@@ -129,6 +192,7 @@ class CollisionMonitor:
     def reset(self) -> None:
         """Forget the stuck count (new episode)."""
         self.stuck_steps = 0
+        self.last_blocked = False
 
 
 @dataclass(frozen=True)

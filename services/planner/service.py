@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from collections.abc import Callable
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,7 +23,7 @@ import numpy as np
 from fastapi import APIRouter
 from prometheus_client import Counter, Histogram
 
-from services.planner.control import REACHED_M, CollisionMonitor, GoalApproach, next_action
+from services.planner.control import REACHED_M, CollisionMonitor, GoalApproach, HeadingEscape, next_action, path_bearing
 from services.planner.pathing import DistanceField, PathingError, traversable_mask
 from services.planner.scoring import ScoringParams, choose_frontier, choose_frontier_toward_cluster, turns_back
 from shared.actions import Action
@@ -77,6 +78,7 @@ class EpisodePlan:
     scan_turns: int = 0
     last_subgoal: dict[str, Any] = field(default_factory=dict)
     last_explore_target: tuple[float, float] | None = None  # survives the recovery turns in between
+    last_target: tuple[float, float] | None = None  # of the last explore or goal subgoal: where an escape heads
     turn_backs: int = 0  # unreached targets left for one behind the robot (scoring.turns_back)
     timed_out_steps: int = 0  # decided without an input that was waited for (EpisodeStatus.timed_out_steps)
     timed_out_by: dict[TimeoutKind, int] = field(default_factory=dict)  # steps per input given up on
@@ -106,6 +108,7 @@ class PlannerService(ServiceShell):
         self.collisions = CollisionMonitor(min_progress_m=settings.collision_min_progress_m,
                                            robot_radius_m=settings.robot_radius_m)
         self.approach = GoalApproach(stop_distance_m=settings.stop_distance_m)
+        self.escape = HeadingEscape()
         self.plan: EpisodePlan | None = None
         self.goals: dict[str, str] = {}
         self.finished: set[str] = set()
@@ -140,6 +143,9 @@ class PlannerService(ServiceShell):
         self.tight_plans = Counter("lfg_planner_tight_plans_total",
                                    "Frontier choices made on the tight map (no safety margin) because the "
                                    "inflated one left no frontier reachable", registry=ctx.registry)
+        self.escapes = Counter("lfg_planner_escape_actions_total",
+                               "Actions of the heading escape: trying other headings where forward steps kept "
+                               "being blocked", ["action"], registry=ctx.registry)
         self.turn_backs_total = Counter("lfg_planner_turn_backs_total",
                                         "Unreached frontier targets left for one behind the robot",
                                         registry=ctx.registry)
@@ -177,6 +183,7 @@ class PlannerService(ServiceShell):
             self.plan = EpisodePlan(episode_id, goal=self.goals.get(episode_id))
             self.inputs.clear()
             self.collisions.reset()
+            self.escape.reset()
             for early in self.early_scores.take(episode_id):
                 self._take_scores(early)
         if frame_id in self.plan.decided or self.plan.outcome != "running":
@@ -299,9 +306,13 @@ class PlannerService(ServiceShell):
             plan.path_length_m += plan.last_pose.distance_to(pose)
             for row, col in self.collisions.observe(plan.last_pose, plan.last_action, pose, full_spec):
                 plan.collision_cells.add((int(row), int(col)))
+            if self.collisions.last_blocked:
+                self.escape.note_blocked(pose)
         if slot.goal is not None:
             plan.goal_points = np.asarray(slot.goal.points_xy, dtype=np.float64)
         action, subgoal = self._choose(slot, pose, full_spec)
+        if subgoal["target_x_m"] is not None:
+            plan.last_target = (subgoal["target_x_m"], subgoal["target_y_m"])
         if subgoal["mode"] == "explore":
             target = (subgoal["target_x_m"], subgoal["target_y_m"])
             if plan.last_explore_target is not None and turns_back(
@@ -359,11 +370,22 @@ class PlannerService(ServiceShell):
 
         # The tight field (no safety margin) is the fallback for narrow doorways and for a robot that has
         # come closer to a wall than the margin allows, where the full inflation closes the way.
+        if field(False) is None and field(True) is None and plan.collision_cells:
+            # the patches of blocked steps all around the robot cover its own cell: forget them
+            plan.collision_cells.clear()
+            self.collisions_forgotten.inc()
+            fields.clear()
         if field(False) is None and field(True) is None:
             return Action.TURN_LEFT, {**none, "mode": "recover"}
 
         if self.collisions.stuck_steps >= ESCAPE_AFTER_STUCK_STEPS:
-            self.collisions.reset()
+            # blocked again and again: try the other headings of this spot, nearest to the way ahead first
+            action = self.escape.action(pose, self._desired_yaw(field, spec, pose))
+            if action is not None:
+                self.escapes.labels(action.name).inc()
+                return action, {**none, "mode": "recover"}
+            self.collisions.reset()  # wedged: every heading is blocked here
+            self.escape.reset()
             return Action.TURN_LEFT, {**none, "mode": "recover"}
 
         if len(plan.goal_points) and plan.unreachable_goal_steps < UNREACHABLE_GOAL_GIVE_UP_STEPS:
@@ -483,6 +505,21 @@ class PlannerService(ServiceShell):
             if both is not None:
                 pos[i], neg[i] = both
         return centers, pos, neg
+
+    def _desired_yaw(self, field_of: Callable[[bool], DistanceField | None], spec: GridSpec, pose: Pose2D
+                     ) -> float | None:
+        """Where the path to the last target leads from here (straight at it if no field reaches it)."""
+        if self.plan.last_target is None:
+            return None
+        x_m, y_m = self.plan.last_target
+        row, col = spec.world_to_cell(x_m, y_m)
+        for tight in (False, True):
+            field_ = field_of(tight)
+            if field_ is not None and np.isfinite(field_.distance_at(int(row), int(col))):
+                path = field_.path_to(int(row), int(col))
+                xs, ys = spec.cell_to_world(path[:, 0], path[:, 1])
+                return path_bearing(pose, np.stack([xs, ys], axis=1), self.settings.lookahead_m)
+        return math.atan2(y_m - pose.y_m, x_m - pose.x_m)
 
     def _follow(self, field_: DistanceField, spec: GridSpec, pose: Pose2D, target: tuple[int, int]) -> Action:
         path = field_.path_to(int(target[0]), int(target[1]))

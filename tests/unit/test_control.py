@@ -12,7 +12,9 @@ from services.planner.control import (
     ControlInputError,
     EmptyPathError,
     GoalApproach,
+    HeadingEscape,
     next_action,
+    path_bearing,
 )
 from services.planner.pathing import DistanceField, traversable_mask
 from shared.geometry import FREE, OCCUPIED
@@ -182,3 +184,82 @@ def test_approach_target_behind_walls_is_none():
     field = open_field(occupancy, (1.025, 1.025))
     assert GoalApproach().approach_target(field, SPEC, np.array([[3.75, 3.75]])) is None
     assert GoalApproach().approach_target(field, SPEC, np.empty((0, 2))) is None
+
+
+# ------------------------------------------------------------------------------------------ heading escape
+
+
+def _east_wall_world():
+    """Open floor on [0, 3) x [0, 3) m inside walls; the sim's motion decides what a step does."""
+    from services.sim.world import FLOOR_ID, WALL_ID, make_world
+
+    grid = GridSpec(-CELL_M, -CELL_M, CELL_M, 62, 62)
+    surface = np.full(grid.shape, WALL_ID, dtype=np.int32)
+    surface[1:-1, 1:-1] = FLOOR_ID
+    return make_world("room", grid, surface, {})
+
+
+def _escape_run(world, pose: Pose2D, desired: float, max_actions: int = 100):
+    """Drive a HeadingEscape with the simulator's motion until a step moves the robot 0.2 m or it gives up."""
+    from services.sim.motion import step_pose
+
+    escape, tried = HeadingEscape(), []
+    for _ in range(max_actions):
+        action = escape.action(pose, desired)
+        if action is None:
+            return None, tried
+        new_pose, _ = step_pose(world, pose, action)
+        if action == Action.MOVE_FORWARD:
+            tried.append(round(math.degrees(pose.yaw_rad)))
+            if pose.distance_to(new_pose) >= 0.2:
+                return new_pose, tried
+            escape.note_blocked(new_pose)
+        pose = new_pose
+    raise AssertionError(f"no way out and no giving up in {max_actions} actions: tried {tried}")
+
+
+def test_escape_steps_out_along_the_free_heading_nearest_to_the_way_ahead():
+    world = _east_wall_world()
+    # at the last column the sim lets the robot's centre reach, facing the east wall, the path leading east
+    x_m = max(x for x in np.arange(2.5, 3.0, 0.005) if world.is_navigable_point(x, 1.5))
+    moved, tried = _escape_run(world, Pose2D(float(x_m), 1.5, 0.0), desired=0.0)
+    assert moved is not None
+    # east and the headings near it are tried first, each once, left before right on ties, until north moves
+    assert tried[0] == 0 and len(tried) == len(set(tried))
+    assert tried[-1] == 90 and set(tried[:-1]) <= {0, 30, -30, 60, -60}
+    assert moved.y_m == pytest.approx(1.75, abs=1e-6) and moved.x_m == pytest.approx(x_m, abs=1e-6)
+
+
+def test_escape_prefers_the_heading_toward_the_desired_direction_over_the_current_one():
+    escape = HeadingEscape()
+    pose = Pose2D(1.0, 1.0, 0.0)
+    assert escape.action(pose, math.radians(50.0)) == Action.TURN_LEFT  # 60 deg is nearest to 50
+    assert escape.action(pose, math.radians(-100.0)) == Action.TURN_RIGHT
+    assert escape.action(pose, None) == Action.MOVE_FORWARD  # no way ahead known: the current heading first
+    escape.note_blocked(pose)
+    assert escape.action(pose, 0.0) == Action.TURN_LEFT  # east is blocked here; +30 and -30 tie, left first
+    # a step that moved the robot starts a new spot, where nothing is blocked yet
+    assert escape.action(Pose2D(1.2, 1.0, 0.0), 0.0) == Action.MOVE_FORWARD
+
+
+def test_a_wedged_robot_gives_up_after_trying_every_heading_once():
+    world = _east_wall_world()
+    from services.sim.world import WALL_ID, make_world
+
+    surface = world.surface.copy()
+    surface[:, :] = WALL_ID
+    surface[26:35, 26:35] = 0  # a pocket where only the middle cell is navigable
+    pocket = make_world("pocket", world.grid, surface, {})
+    assert pocket.navigable.sum() == 1
+    row, col = np.argwhere(pocket.navigable)[0]
+    x_m, y_m = pocket.grid.cell_to_world(row, col)
+    moved, tried = _escape_run(pocket, Pose2D(float(x_m), float(y_m), 0.3), desired=0.3)
+    assert moved is None
+    assert len(tried) == 12 and len(set(tried)) == 12
+
+
+def test_path_bearing_aims_beyond_the_lookahead_and_is_none_under_the_robot():
+    pose = Pose2D(0.0, 0.0, 0.0)
+    path = np.array([[0.1, 0.0], [0.3, 0.3], [1.0, 1.0]])
+    assert path_bearing(pose, path, lookahead_m=0.5) == pytest.approx(math.radians(45.0))
+    assert path_bearing(pose, np.array([[0.05, 0.0]]), lookahead_m=0.5) is None
