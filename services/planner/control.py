@@ -99,16 +99,19 @@ class HeadingEscape:
     spot: tuple[float, float] | None = dataclasses.field(default=None, init=False)
     blocked_yaws: list[float] = dataclasses.field(default_factory=list, init=False)
 
-    def note_blocked(self, pose: Pose2D) -> None:
-        """A forward step from pose (the pose it ended at) moved too little."""
+    def _move_to(self, pose: Pose2D) -> None:
+        """Start a new spot, with nothing blocked yet, if pose has left the current one."""
         if self.spot is None or math.hypot(pose.x_m - self.spot[0], pose.y_m - self.spot[1]) > self.same_spot_m:
             self.spot, self.blocked_yaws = (pose.x_m, pose.y_m), []
+
+    def note_blocked(self, pose: Pose2D) -> None:
+        """A forward step ending at pose (its yaw the step's heading) moved too little."""
+        self._move_to(pose)
         self.blocked_yaws.append(pose.yaw_rad)
 
     def action(self, pose: Pose2D, desired_yaw: float | None) -> Action | None:
         """The next action of the escape at pose, toward desired_yaw (the robot's heading if None)."""
-        if self.spot is None or math.hypot(pose.x_m - self.spot[0], pose.y_m - self.spot[1]) > self.same_spot_m:
-            self.spot, self.blocked_yaws = (pose.x_m, pose.y_m), []
+        self._move_to(pose)
         step = math.radians(self.turn_deg)
         turns = int(round(2 * math.pi / step))
         desired = pose.yaw_rad if desired_yaw is None else desired_yaw
