@@ -134,7 +134,8 @@ class PlannerService(ServiceShell):
         self.incomplete = Counter("lfg_planner_incomplete_steps_total", "Steps decided without every input",
                                   registry=ctx.registry)
         self.collisions_forgotten = Counter("lfg_planner_collision_maps_cleared_total",
-                                            "Collision patches dropped because they hid every frontier",
+                                            "Collision patches dropped because they hid every frontier or "
+                                            "covered the robot's own cell",
                                             registry=ctx.registry)
         self.stale = Counter("lfg_planner_stale_inputs_total", "Inputs of other episodes or decided frames",
                              registry=ctx.registry)
@@ -368,13 +369,15 @@ class PlannerService(ServiceShell):
                 fields[tight] = self._distance_field(window, spec, pose, (r0, c0), tight=tight)
             return fields[tight]
 
-        # The tight field (no safety margin) is the fallback for narrow doorways and for a robot that has
-        # come closer to a wall than the margin allows, where the full inflation closes the way.
-        if field(False) is None and field(True) is None and plan.collision_cells:
-            # the patches of blocked steps all around the robot cover its own cell: forget them
+        def forget_patches() -> None:
             plan.collision_cells.clear()
             self.collisions_forgotten.inc()
             fields.clear()
+
+        # The tight field (no safety margin) is the fallback for narrow doorways and for a robot that has
+        # come closer to a wall than the margin allows, where the full inflation closes the way.
+        if field(False) is None and field(True) is None and plan.collision_cells:
+            forget_patches()  # the patches of blocked steps all around the robot cover its own cell
         if field(False) is None and field(True) is None:
             return Action.TURN_LEFT, {**none, "mode": "recover"}
 
@@ -422,12 +425,10 @@ class PlannerService(ServiceShell):
             # Collision patches can wall the robot into a pocket; forget them before giving up. The target
             # it was driving at is given up with them: the way there is what it kept bumping into, and
             # choosing it again would repeat the bumps, the patches and this reset for the rest of the episode.
-            plan.collision_cells.clear()
-            self.collisions_forgotten.inc()
+            forget_patches()
             if plan.last_explore_target is not None:
                 plan.exhausted_targets.append(plan.last_explore_target)
                 plan.last_explore_target = None
-            fields.clear()
             choice, field_ = choose()
         if choice is None and plan.scan_turns < self._full_turn_steps:
             # Nothing reachable in view (the first frame may face a wall): look all around first.
