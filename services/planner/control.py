@@ -71,7 +71,7 @@ def path_bearing(pose: Pose2D, path_xy: np.ndarray, lookahead_m: float = LOOKAHE
     point); None when every point is within reached_m."""
     points = np.asarray(path_xy, dtype=np.float64)
     if points.size == 0:
-        raise EmptyPathError("next_action needs a path with at least one point")
+        raise EmptyPathError("a path needs at least one point")
     if points.ndim != 2 or points.shape[1] != 2:
         raise ControlInputError(f"path must be [K, 2] world metres, got shape {points.shape}")
     gap = np.hypot(points[:, 0] - pose.x_m, points[:, 1] - pose.y_m)

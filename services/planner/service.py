@@ -108,7 +108,7 @@ class PlannerService(ServiceShell):
         self.collisions = CollisionMonitor(min_progress_m=settings.collision_min_progress_m,
                                            robot_radius_m=settings.robot_radius_m)
         self.approach = GoalApproach(stop_distance_m=settings.stop_distance_m)
-        self.escape = HeadingEscape()
+        self.escape = HeadingEscape(turn_deg=settings.turn_deg)
         self.plan: EpisodePlan | None = None
         self.goals: dict[str, str] = {}
         self.finished: set[str] = set()

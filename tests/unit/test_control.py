@@ -227,6 +227,7 @@ def test_escape_steps_out_along_the_free_heading_nearest_to_the_way_ahead():
     # east and the headings near it are tried first, each once, left before right on ties, until north moves
     assert tried[0] == 0 and len(tried) == len(set(tried))
     assert tried[-1] == 90 and set(tried[:-1]) <= {0, 30, -30, 60, -60}
+    assert tried == [0, 30, -30, 60, -60, 90]
     assert moved.y_m == pytest.approx(1.75, abs=1e-6) and moved.x_m == pytest.approx(x_m, abs=1e-6)
 
 
