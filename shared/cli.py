@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from shared.config import METHODS, BusSettings, method, scores_wait_env
+from shared.config import METHODS, BusSettings, SimSettings, method, scores_wait_env
 from shared.logs import configure_logging
 
 log = logging.getLogger("lfg")
@@ -37,7 +37,8 @@ def _cmd_house_generate(args: argparse.Namespace) -> int:
         from services.sim.world import world_from_house
 
         world = world_from_house(house)
-        episodes = [generate_episode(world, seed=args.seed * 1000 + i, episode_id=f"{house.name}-{i}")
+        camera = SimSettings().camera()  # goals the sim's camera can see, as the sim checks them
+        episodes = [generate_episode(world, seed=args.seed * 1000 + i, episode_id=f"{house.name}-{i}", camera=camera)
                     for i in range(args.episodes)]
         save_episodes(episodes, episodes_path_for(Path(args.out)))
     print(json.dumps({"house": str(args.out), "name": house.name, "rooms": len(house.rooms),

@@ -14,6 +14,7 @@ from typing import Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from shared.geometry import CameraModel
 from shared.keys import validate_chunk
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -84,6 +85,10 @@ class SimSettings(_Settings):
                                           description="generated episodes: shortest start-to-goal geodesic")
     episode_max_geodesic_m: float = Field(EPISODE_GEODESIC_RANGE_M[1], gt=0,
                                           description="generated episodes: longest start-to-goal geodesic")
+
+    def camera(self) -> CameraModel:
+        return CameraModel(width_px=self.frame_width_px, height_px=self.frame_height_px, hfov_deg=self.hfov_deg,
+                           height_m=self.camera_height_m, min_depth_m=self.min_depth_m, max_depth_m=self.max_depth_m)
 
     @model_validator(mode="after")
     def _geodesic_range_ordered(self) -> "SimSettings":

@@ -24,8 +24,9 @@ from typing import Any, Iterator
 from tqdm import tqdm
 
 from shared.bus import open_session
-from shared.config import METHODS, method, scores_wait_env
+from shared.config import METHODS, SimSettings, method, scores_wait_env
 from shared.episode_client import EpisodeRecorder, run_episode
+from shared.geometry import CameraModel
 from shared.stack import REPO_ROOT, ROBOT_SERVICES, Stack, services_for
 
 log = logging.getLogger(__name__)
@@ -215,15 +216,16 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
         stack.ensure(m.services, timeout_s=120)
         session = open_session([stack.router_endpoint], timeout_s=30)
         oracle = audit = None
+        camera = _sim_camera(env)  # the truth counts the goal instances the sim's camera can see
         try:
             if m.name in ORACLES:
                 from shared.oracle import OracleScorer
 
-                oracle = OracleScorer(session, stack.robot_id, negatives=m.name == ORACLE)
+                oracle = OracleScorer(session, stack.robot_id, negatives=m.name == ORACLE, camera=camera)
             if m.scored:
                 from shared.oracle import ScoreAudit
 
-                audit = ScoreAudit(session, stack.robot_id)
+                audit = ScoreAudit(session, stack.robot_id, camera=camera)
             for job in pending:
                 if oracle is not None:
                     oracle.prepare(_world_of(job, houses_dir))
@@ -262,6 +264,12 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                 if listener is not None:
                     listener.close()
             session.close()
+
+
+def _sim_camera(env: dict[str, str]) -> CameraModel:
+    """The camera of the sim the stack runs: its LFG_SIM_* settings from `env` over this process's."""
+    overrides = {k.removeprefix("LFG_SIM_").lower(): v for k, v in env.items() if k.startswith("LFG_SIM_")}
+    return SimSettings(**overrides).camera()
 
 
 def _world_of(job: EpisodeJob, houses_dir: Path | None):

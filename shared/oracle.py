@@ -19,17 +19,21 @@ import time
 import numpy as np
 import zenoh
 
+from services.sim.episodes import goal_mask
 from services.sim.world import NO_ROOM, World
+from shared.geometry import CameraModel
 from shared.keys import Stream, key_expr
 from shared.messages import Clusters, ClusterScore, DecodeError, Scores, decode, encode
 
 ORACLE_RADIUS_M = 3.0
 
 
-def oracle_scores(world: World, goal: str, centers_xy: np.ndarray, radius_m: float = ORACLE_RADIUS_M) -> np.ndarray:
-    """pos per cluster centre [C]: 1 where the centre shares a room with, or lies near, a goal instance."""
+def oracle_scores(world: World, goal: str, centers_xy: np.ndarray, radius_m: float = ORACLE_RADIUS_M,
+                  camera: CameraModel | None = None) -> np.ndarray:
+    """pos per cluster centre [C]: 1 where the centre shares a room with, or lies near, a goal instance
+    (with the robot's camera: one it can see, as the episode's success counts them)."""
     centers = np.asarray(centers_xy, dtype=np.float64).reshape(-1, 2)
-    rows, cols = np.nonzero(world.category_mask(goal))
+    rows, cols = np.nonzero(goal_mask(world, goal, camera))
     if rows.size == 0 or centers.size == 0:
         return np.zeros(len(centers))
     goal_x, goal_y = world.grid.cell_to_world(rows, cols)
@@ -49,8 +53,9 @@ class OracleScorer:
     """Answers a robot's cluster sets from the truth of the world set by `prepare` (one episode at a time)."""
 
     def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M,
-                 negatives: bool = True) -> None:
+                 negatives: bool = True, camera: CameraModel | None = None) -> None:
         self.negatives = negatives
+        self.camera = camera
         self.robot = robot
         self.radius_m = radius_m
         self._world: World | None = None
@@ -74,7 +79,7 @@ class OracleScorer:
             if world is None or clusters.goal_category is None or not clusters.clusters:
                 return
             centers = np.array([(c.center_x_m, c.center_y_m) for c in clusters.clusters])
-            pos = oracle_scores(world, clusters.goal_category, centers, self.radius_m)
+            pos = oracle_scores(world, clusters.goal_category, centers, self.radius_m, self.camera)
             self._seq += 1
             scores = Scores(robot_id=self.robot, seq=self._seq, stamp_s=time.time(), episode_id=clusters.episode_id,
                             frame_id=clusters.frame_id, goal_category=clusters.goal_category, variant="oracle",
@@ -96,8 +101,10 @@ class ScoreAudit:
     process (inproc). `take` is called when the episode has ended; later messages are not counted.
     """
 
-    def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M) -> None:
+    def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M,
+                 camera: CameraModel | None = None) -> None:
         self.radius_m = radius_m
+        self.camera = camera
         self._lock = threading.Lock()
         self._received: list[tuple[type[Clusters] | type[Scores], bytes]] = []
         self._subs = [session.declare_subscriber(key_expr(robot, Stream.CLUSTERS), self._keeper(Clusters)),
@@ -130,7 +137,7 @@ class ScoreAudit:
         keys = sorted(k for k in scored if k in centres)
         if not keys:
             return []
-        truth = oracle_scores(world, goal, np.array([centres[k] for k in keys]), self.radius_m)
+        truth = oracle_scores(world, goal, np.array([centres[k] for k in keys]), self.radius_m, self.camera)
         return [[float(t), round(scored[k][0], 4), round(scored[k][1], 4)] for t, k in zip(truth, keys)]
 
     def close(self) -> None:

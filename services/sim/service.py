@@ -30,7 +30,7 @@ from services.sim.render import Renderer
 from services.sim.world import World
 from shared.actions import Action
 from shared.config import SimSettings
-from shared.geometry import CameraModel, Pose2D
+from shared.geometry import Pose2D
 from shared.keys import EPISODE_CONTROL, Stream
 from shared.messages import (ActionCommand, CameraInfo, DecodeError, EpisodeRequest, EpisodeResult,
                              EpisodeStarted, Frame, Task, WirePose, decode, encode)
@@ -46,12 +46,6 @@ class EpisodeRequestError(DecodeError):
 
     def __init__(self, detail: str) -> None:
         super().__init__("bad_request", detail)
-
-
-def camera_from_settings(settings: SimSettings) -> CameraModel:
-    return CameraModel(width_px=settings.frame_width_px, height_px=settings.frame_height_px,
-                       hfov_deg=settings.hfov_deg, height_m=settings.camera_height_m,
-                       min_depth_m=settings.min_depth_m, max_depth_m=settings.max_depth_m)
 
 
 def episode_seed(seed: int, episode_index: int) -> int:
@@ -85,7 +79,7 @@ class SimService(ServiceShell):
 
     def __init__(self, settings: SimSettings) -> None:
         self.settings = settings
-        self.camera = camera_from_settings(settings)
+        self.camera = settings.camera()
         self.tick_interval_s = 1.0 / settings.realtime_rate_hz if settings.mode == "realtime" else 0.05
         self.worlds: OrderedDict[tuple, tuple[str, World, list[EpisodeSpec]]] = OrderedDict()
         self.episode: RunningEpisode | None = None
@@ -138,15 +132,15 @@ class SimService(ServiceShell):
             else:
                 spec = generate_episode(world, seed=episode_seed(request.seed, request.episode_index),
                                         episode_id=base_id, min_geodesic_m=self.settings.episode_min_geodesic_m,
-                                        max_geodesic_m=self.settings.episode_max_geodesic_m)
-            check_episode(world, spec)
+                                        max_geodesic_m=self.settings.episode_max_geodesic_m, camera=self.camera)
+            check_episode(world, spec, camera=self.camera)
         except EpisodeRequestError:
             raise
         except (ValueError, OSError) as exc:
             raise EpisodeRequestError(str(exc)) from exc
         if self.episode is not None:
             self._finish("aborted")
-        truth = EpisodeTruth.build(world, spec.object_category)
+        truth = EpisodeTruth.build(world, spec.object_category, camera=self.camera)
         pose = Pose2D(spec.start[0], spec.start[1], spec.heading_rad)
         # a run token keeps episode ids unique on the bus when the same episode is run twice
         episode_id = f"{base_id}~{os.urandom(3).hex()}"

@@ -10,12 +10,12 @@ from pydantic import ValidationError
 
 from services.sim.episodes import (
     GOAL_CATEGORIES, MAX_GEODESIC_M, MIN_GEODESIC_M, SUCCESS_RADIUS_M, EpisodeError, EpisodeTruth, check_episode,
-    generate_episode, goal_distance_field, soft_spl, spl, success_cells,
+    generate_episode, goal_distance_field, goal_mask, soft_spl, spl, success_cells, viewable_instances,
 )
 from services.sim.house import EpisodeSpec
 from services.sim.world import FLOOR_ID, WALL_ID, World, WorldObject, make_world
 from shared.config import SimSettings
-from shared.geometry import GridSpec, Pose2D
+from shared.geometry import CameraModel, GridSpec, Pose2D
 
 CELL_M = 0.05
 CORRIDOR_Y_M = 0.525  # centre of a navigable row in the middle of the corridor
@@ -35,6 +35,54 @@ def corridor_world(length_m: float = 10.0, chair_x_m: float = 9.2, split_at_x_m:
     if split_at_x_m is not None:
         surface[(surface == FLOOR_ID) & (np.abs(xs - split_at_x_m) < 0.1)] = WALL_ID
     return make_world("corridor", grid, surface, {1: WorldObject(1, "chair", 0.9)})
+
+
+def closet_world(with_open_chair: bool = True) -> World:
+    """The corridor, with a second chair (id 2, x 3.0-3.3) bricked into the wall north of it: 0.4 m from the
+    corridor's navigable strip, so within a metre of it, but behind 0.2 m of wall on every side."""
+    margin = 4
+    grid = GridSpec(-margin * CELL_M, -margin * CELL_M, CELL_M, int(round(1.8 / CELL_M)) + 2 * margin,
+                    int(round(10.0 / CELL_M)) + 2 * margin)
+    xs, ys = grid.cell_to_world(*np.mgrid[0:grid.rows, 0:grid.cols])
+    surface = np.full(grid.shape, WALL_ID, dtype=np.int32)
+    surface[(xs > 0) & (xs < 10.0) & (ys > 0) & (ys < 1.0)] = FLOOR_ID
+    if with_open_chair:
+        surface[(surface == FLOOR_ID) & (xs > 9.2) & (xs < 9.7)] = 1
+    surface[(xs > 3.0) & (xs < 3.3) & (ys > 1.2) & (ys < 1.4)] = 2
+    objects = {2: WorldObject(2, "chair", 0.9)} | ({1: WorldObject(1, "chair", 0.9)} if with_open_chair else {})
+    return make_world("closet", grid, surface, objects)
+
+
+def test_only_a_goal_the_camera_can_see_from_the_floor_counts():
+    world, camera = closet_world(), CameraModel()
+    assert viewable_instances(world, "chair", camera) == {1}
+    assert goal_mask(world, "chair").sum() > goal_mask(world, "chair", camera).sum() > 0
+    start = Pose2D(1.025, CORRIDOR_Y_M, 0.0)
+    # Without the camera the bricked-in chair is a shortcut: its success cells start 1.5 m down the corridor.
+    assert EpisodeTruth.build(world, "chair").geodesic_to_goal(start) < 2.0
+    assert EpisodeTruth.build(world, "chair", camera=camera).geodesic_to_goal(start) == pytest.approx(8.225 - 1.025,
+                                                                                                       abs=1e-4)
+    row, col = world.grid.world_to_cell(3.15, 0.775)
+    assert success_cells(world, "chair")[row, col] and not success_cells(world, "chair", camera=camera)[row, col]
+    # A smaller camera threshold cannot reveal it either: no pixel of it is ever drawn.
+    assert viewable_instances(world, "chair", camera, min_pixels=1) == {1}
+
+
+def test_a_world_whose_only_goal_is_walled_in_has_no_episode_for_it():
+    world, camera = closet_world(with_open_chair=False), CameraModel()
+    assert viewable_instances(world, "chair", camera) == frozenset()
+    generate_episode(world, seed=0, episode_id="blind")  # without a camera the hidden chair still counts
+    with pytest.raises(EpisodeError, match="no valid episode"):
+        generate_episode(world, seed=0, episode_id="x", camera=camera)
+    with pytest.raises(EpisodeError, match="no instance of 'chair' that a robot can see"):
+        check_episode(world, EpisodeSpec("hidden", (1.025, CORRIDOR_Y_M), 0.0, "chair"), camera=camera)
+
+
+def test_a_world_whose_goals_are_all_in_view_gets_the_same_episodes_with_the_camera():
+    world, camera = corridor_world(), CameraModel()
+    for seed in range(4):
+        assert (generate_episode(world, seed=seed, episode_id="e", camera=camera)
+                == generate_episode(world, seed=seed, episode_id="e"))
 
 
 def test_corridor_keeps_a_point_six_metre_strip_navigable():
@@ -133,7 +181,7 @@ def test_check_episode_names_the_problem():
     check_episode(world, EpisodeSpec("ok", (7.025, CORRIDOR_Y_M), 0.0, "chair"))
     with pytest.raises(EpisodeError, match="not navigable"):
         check_episode(world, EpisodeSpec("wall", (3.0, 0.05), 0.0, "chair"))
-    with pytest.raises(EpisodeError, match="has no 'bed'"):
+    with pytest.raises(EpisodeError, match="has no instance of 'bed'"):
         check_episode(world, EpisodeSpec("absent", (7.025, CORRIDOR_Y_M), 0.0, "bed"))
     with pytest.raises(EpisodeError, match="reachable"):
         check_episode(world, EpisodeSpec("cut off", (2.025, CORRIDOR_Y_M), 0.0, "chair"))

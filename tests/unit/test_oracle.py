@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import time
 
+import cv2
 import numpy as np
 
 from services.sim.generator import generate_house
-from services.sim.world import world_from_house
+from services.sim.world import FLOOR_ID, WALL_ID, world_from_house
 from shared.bus import open_router, open_session
+from shared.geometry import CameraModel
 from shared.keys import Stream, key_expr
 from shared.messages import ClusterInfo, Clusters, ClusterScore, Scores, encode
 from shared.oracle import ScoreAudit, oracle_scores
@@ -37,6 +39,24 @@ def test_oracle_without_rooms_uses_distance_and_a_missing_goal_scores_nothing():
     near = np.array([[goal.center[0] + 0.5, goal.center[1]]])
     assert oracle_scores(world, goal.category, near, radius_m=1.0).tolist() == [1.0]
     assert oracle_scores(world, "no such thing", near).tolist() == [0.0]
+
+
+def test_oracle_with_the_camera_ignores_a_goal_no_robot_can_see():
+    world = world_from_house(generate_house(5))
+    world.room_of_cell[:] = -1  # as on a Gibson map
+    goal = next(o for o in world.instances.values() if o.category in ("bed", "toilet", "couch", "tv", "chair"))
+    for other in world.instances.values():  # keep it the only instance of its category
+        if other.category == goal.category and other.id != goal.id:
+            world.surface[world.surface == other.id] = WALL_ID
+    footprint = world.surface == goal.id
+    ring = cv2.dilate(footprint.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool) & ~footprint
+    world.surface[ring] = WALL_ID  # brick it in
+    world.navigable[world.surface != FLOOR_ID] = False
+    rows, cols = np.nonzero(footprint)
+    x, y = world.grid.cell_to_world(rows.mean(), cols.mean())
+    near = np.array([[x + 0.5, y]])
+    assert oracle_scores(world, goal.category, near, radius_m=1.0).tolist() == [1.0]
+    assert oracle_scores(world, goal.category, near, radius_m=1.0, camera=CameraModel()).tolist() == [0.0]
 
 
 def _clusters_message(episode: str, goal: str, centres: dict[str, tuple[float, float]]) -> Clusters:
