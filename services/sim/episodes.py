@@ -8,8 +8,9 @@ than per stopping cell. Without a camera every instance counts (hand-made test w
 run over the navigable cells, 8-connected, to the nearest success cell: a navigable cell whose centre lies
 within the radius of a goal instance's footprint. SPL and Soft SPL follow habitat-lab's definitions.
 
-Why the camera matters: the Gibson maps put a fifth of their goal-category instances (85 of 382) in cells
-walled in on every side (a plant on unmapped shelving, a TV in a wall, a bathroom without mapped floor).
+Why the camera matters: the Gibson maps put a fifth of their goal-category instances (86 of 372) in cells
+walled in on every side (for example a plant among other small items in a block the map has no floor
+around, or a toilet in a bathroom whose floor is not in the map).
 No frame ever shows them, so without the check an episode could ask for an object nobody can find, and
 SPL would measure paths against a shortcut to an object that cannot be seen.
 """
@@ -89,16 +90,17 @@ def viewable_instances(world: World, category: str, camera: CameraModel,
     return cached[key]
 
 
-def goal_mask(world: World, category: str, camera: CameraModel | None = None) -> np.ndarray:
+def goal_mask(world: World, category: str, camera: CameraModel | None = None,
+              success_radius_m: float = SUCCESS_RADIUS_M) -> np.ndarray:
     """Cells of the goal instances of `category`: all its instances, or with a camera the viewable ones."""
     if camera is None:
         return world.category_mask(category)
-    ids = viewable_instances(world, category, camera)
+    ids = viewable_instances(world, category, camera, success_radius_m)
     return np.isin(world.surface, sorted(ids)) if ids else np.zeros(world.grid.shape, dtype=bool)
 
 
-def _goal_cells(world: World, category: str, camera: CameraModel | None) -> np.ndarray:
-    mask = goal_mask(world, category, camera)
+def _goal_cells(world: World, category: str, camera: CameraModel | None, success_radius_m: float) -> np.ndarray:
+    mask = goal_mask(world, category, camera, success_radius_m)
     if not mask.any():
         seeable = " that a robot can see from the floor" if world.category_mask(category).any() else ""
         raise EpisodeError(f"world {world.name!r} has no instance of {category!r}{seeable}")
@@ -108,7 +110,7 @@ def _goal_cells(world: World, category: str, camera: CameraModel | None) -> np.n
 def success_cells(world: World, category: str, success_radius_m: float = SUCCESS_RADIUS_M,
                   camera: CameraModel | None = None) -> np.ndarray:
     """Navigable cells whose centre lies within `success_radius_m` of a goal cell's centre."""
-    goal = _goal_cells(world, category, camera)
+    goal = _goal_cells(world, category, camera, success_radius_m)
     return world.navigable & _within_m(goal, world.grid.cell_m, success_radius_m)
 
 
@@ -139,7 +141,7 @@ class EpisodeTruth:
     @classmethod
     def build(cls, world: World, category: str, success_radius_m: float = SUCCESS_RADIUS_M,
               camera: CameraModel | None = None) -> "EpisodeTruth":
-        goal = _goal_cells(world, category, camera)
+        goal = _goal_cells(world, category, camera, success_radius_m)
         rows, cols = np.nonzero(goal)
         xs, ys = world.grid.cell_to_world(rows, cols)
         return cls(world=world, category=category,
@@ -180,7 +182,7 @@ def generate_episode(world: World, seed: int, episode_id: str, categories=GOAL_C
     candidates = [c for c in dict.fromkeys(categories) if c in present]
     for index in rng.permutation(len(candidates)):
         category = candidates[int(index)]
-        goal = goal_mask(world, category, camera)
+        goal = goal_mask(world, category, camera, success_radius_m)
         if not goal.any():
             continue
         field = goal_distance_field(world, category, success_radius_m, camera)
