@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from shared.evaluate import ResultsLog, episode_jobs, parse_methods, run_eval
@@ -67,3 +68,30 @@ def test_the_score_audit_pairs_what_the_oracle_published_with_the_truth_it_came_
     report = write_report(tmp_path / "results.jsonl", tmp_path, title="audit")
     assert report["methods"]["oracle"]["audited_clusters"] == len(audit)
     assert report["methods"]["oracle"]["score_auc"] == {"mean": 1.0, "low": 1.0, "high": 1.0}
+
+
+def test_the_sim_asks_only_for_goals_its_camera_can_see(tmp_path):
+    # a Gibson-format map: a 14 m corridor with a chair at its east end, and a bed bricked into the wall
+    # beside it (0.4 m from the corridor's navigable floor, none around it), as 86 objects of the real maps are
+    from services.sim.catalog import load_world
+    from services.sim.episodes import generate_episode
+    from services.sim.gibson import gibson_categories
+    from services.sim.service import episode_seed
+
+    channel = {name: k for k, name in enumerate(gibson_categories(), start=1)}
+    sem_map = np.zeros((16, 70, 300), dtype=np.uint8)
+    sem_map[0, 10:50, 10:290] = 1
+    sem_map[channel["chair"], 25:31, 280:286] = 1
+    sem_map[channel["bed"], 57:63, 100:140] = 1  # past the floor the loader adds for the robot's radius
+    np.savez(tmp_path / "Walled.npz", sem_map=sem_map, origin_cm=np.zeros(2), floor_height_m=np.float64(0.0),
+             cell_cm=np.int64(5))
+    jobs = episode_jobs("gibson", 7, seed=0, houses_dir=tmp_path)
+    _, world, _ = load_world("gibson", "Walled", 0, tmp_path)
+    blind = {generate_episode(world, seed=episode_seed(0, j.episode_index), episode_id="x").object_category
+             for j in jobs}
+    assert blind == {"chair", "bed"}  # without the camera's check the bed would be asked for
+
+    run_eval(parse_methods("fbe"), jobs, tmp_path / "out", houses_dir=tmp_path, scores_wait_s=30, max_steps=5,
+             topology="inproc")
+    rows = [json.loads(line) for line in (tmp_path / "out" / "results.jsonl").open()]
+    assert len(rows) == 7 and {r["goal"] for r in rows} == {"chair"}
