@@ -42,6 +42,9 @@ UNREACHABLE_GOAL_GIVE_UP_STEPS = 25
 MAX_EMBEDDED_LABELS = 10  # per cluster, as the llm service shows them
 SCORES_LISTED = 512  # by GET /scores
 ESCAPE_AFTER_STUCK_STEPS = 3
+# With the goal in the map, one blocked step starts the escape: the patch it leaves can close the last metre
+# to the goal and send the robot round the house, while a turn of 30 deg usually clears what blocked it.
+GOAL_ESCAPE_AFTER_STUCK_STEPS = 1
 EARLY_SCORES_EPISODES = 4  # episodes whose scores are kept before their first map message
 
 
@@ -381,9 +384,10 @@ class PlannerService(ServiceShell):
         if field(False) is None and field(True) is None:
             return Action.TURN_LEFT, {**none, "mode": "recover"}
 
-        if self.collisions.stuck_steps >= ESCAPE_AFTER_STUCK_STEPS:
+        goal_known = bool(len(plan.goal_points))
+        if self.collisions.stuck_steps >= (GOAL_ESCAPE_AFTER_STUCK_STEPS if goal_known else ESCAPE_AFTER_STUCK_STEPS):
             # blocked again and again: try the other headings of this spot, nearest to the way ahead first
-            action = self.escape.action(pose, self._desired_yaw(field, spec, pose))
+            action = self.escape.action(pose, self._desired_yaw(field, spec, pose, straight=goal_known))
             if action is not None:
                 self.escapes.labels(action.name).inc()
                 return action, {**none, "mode": "recover"}
@@ -507,12 +511,17 @@ class PlannerService(ServiceShell):
                 pos[i], neg[i] = both
         return centers, pos, neg
 
-    def _desired_yaw(self, field_of: Callable[[bool], DistanceField | None], spec: GridSpec, pose: Pose2D
-                     ) -> float | None:
-        """Where the path to the last target leads from here (straight at it if no field reaches it)."""
+    def _desired_yaw(self, field_of: Callable[[bool], DistanceField | None], spec: GridSpec, pose: Pose2D,
+                     straight: bool = False) -> float | None:
+        """Where the path to the last target leads from here (straight at it if no field reaches it).
+
+        straight: the bearing to the target itself. Near the goal the path replanned round a fresh
+        collision patch is the detour the escape is there to avoid."""
         if self.plan.last_target is None:
             return None
         x_m, y_m = self.plan.last_target
+        if straight:
+            return math.atan2(y_m - pose.y_m, x_m - pose.x_m)
         row, col = spec.world_to_cell(x_m, y_m)
         for tight in (False, True):
             field_ = field_of(tight)
