@@ -1,9 +1,13 @@
 """Gibson semantic maps (`sem_map` npz, DESIGN section 9) as simulator worlds, and Habitat pose conversions.
 
 The floor channel of these maps is the navigable area of the agent's centre (it is derived from Habitat's
-navmesh, which is already eroded by the agent radius: object footprints sit a few cells away from it). So
-the loader keeps channel 0 as `World.navigable` and widens it by the agent radius to get the physical open
-floor the renderer draws; everything else that is not an object is wall or clutter.
+navmesh, which is eroded by the agent radius from walls and clutter). The loader widens it by the agent
+radius to get the physical open floor the renderer draws; everything else that is not an object is wall or
+clutter. Object footprints are not kept clear of it: in the 25 maps 5.2% of the floor channel's cells lie
+closer to an object than the agent's radius (a table's projected top, a bed's edge), where the agent's body
+would pass through furniture the camera draws as solid. So `World.navigable` is the floor channel less the
+cells within the agent's radius of an object (clearance measured as for generated houses); what the
+renderer draws is unchanged.
 """
 
 from __future__ import annotations
@@ -110,6 +114,10 @@ def load_gibson_world(path: str | Path, agent_radius_m: float = AGENT_RADIUS_M,
     # Physical open floor: the navigable area widened by the agent radius, minus object footprints.
     off_floor_dist_cells = cv2.distanceTransform((~navigable).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     open_floor = (off_floor_dist_cells * cell_m <= agent_radius_m) & ~objects
+    # The agent's disc may not overlap an object cell: clearance from a cell's centre to the near edge of the
+    # nearest object cell, as navigable_cells measures it for walls.
+    object_dist_cells = cv2.distanceTransform((~objects).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    navigable &= (object_dist_cells - 0.5) * cell_m >= agent_radius_m - 1e-9
     surface = np.where(open_floor, FLOOR_ID, WALL_ID).astype(np.int32)
 
     furniture_heights = np.zeros(grid.shape, dtype=np.float32)

@@ -71,12 +71,32 @@ def test_floor_channel_is_the_navigable_area_and_walls_are_the_rest(tmp_path):
     sem_map = synthetic_sem_map()
     write_sem_map(path, sem_map)
     world = load_gibson_world(path)
-    np.testing.assert_array_equal(world.navigable, sem_map[0] > 0)
+    assert not np.any(world.navigable & (sem_map[0] == 0))
+    assert world.navigable[25, 12] and world.navigable[12, 69]  # floor far from any object
     # Physical open floor reaches one agent radius (3.6 cells) beyond the navigable area, not further.
     assert world.surface[25, 9] == FLOOR_ID and world.surface[25, 7] == FLOOR_ID
     assert world.surface[25, 6] == WALL_ID and world.surface[0, 0] == WALL_ID
     assert np.all(world.surface[sem_map[0] > 0] == FLOOR_ID)
     assert AGENT_RADIUS_M == pytest.approx(0.18)
+
+
+def test_the_agent_keeps_its_radius_from_objects_the_floor_channel_runs_up_to(tmp_path):
+    sem_map = np.zeros((16, 40, 60), dtype=np.uint8)
+    sem_map[0, 5:35, 5:55] = 1
+    sem_map[0, 15:25, 25:35] = 0
+    sem_map[CHANNEL["couch"], 15:25, 25:35] = 1  # the floor channel touches the couch on every side
+    path = tmp_path / "Touchville.npz"
+    write_sem_map(path, sem_map)
+    world = load_gibson_world(path)
+    row = 20
+    free_cols = np.flatnonzero(world.navigable[row, :25])
+    # the last navigable centre west of the couch: 4 cells from its first cell, 3.5 cells (0.175 m) from its
+    # edge, is under the 0.18 m radius; 5 cells (0.225 m to the edge) is enough
+    assert free_cols.max() == 25 - 5
+    assert world.navigable[row, 35 + 4] and not world.navigable[row, 35 + 3]
+    # what is drawn does not change: the floor still runs up to the couch
+    assert np.all(world.surface[row, 21:25] == FLOOR_ID)
+    assert world.instances[int(world.surface[20, 30])].category == "couch"
 
 
 def test_world_coordinates_of_a_gibson_map_start_at_the_grid_origin(tmp_path):
