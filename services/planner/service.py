@@ -335,6 +335,8 @@ class PlannerService(ServiceShell):
                                          "yaw_deg": round(float(np.degrees(pose.yaw_rad)), 1),
                                          "target_x_m": subgoal["target_x_m"], "target_y_m": subgoal["target_y_m"],
                                          "goal_points": len(plan.goal_points),
+                                         "frontiers": subgoal["frontier_count"],
+                                         "exhausted_targets": len(plan.exhausted_targets),
                                          "collision_cells": len(plan.collision_cells)})
         if action == Action.STOP and plan.outcome == "running":
             plan.outcome = "stopped_nothing_left"
