@@ -6,7 +6,7 @@ radius to get the physical open floor the renderer draws; everything else that i
 clutter. Object footprints are not kept clear of it: in the 25 maps 5.2% of the floor channel's cells lie
 closer to an object than the agent's radius (a table's projected top, a bed's edge), where the agent's body
 would pass through furniture the camera draws as solid. So `World.navigable` is the floor channel less the
-cells within the agent's radius of an object (clearance measured as for generated houses); what the
+cells within the agent's radius of an object (`disc_fits`, as for generated houses); what the
 renderer draws is unchanged.
 """
 
@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from services.sim.house import EpisodeSpec
-from services.sim.world import AGENT_RADIUS_M, FLOOR_ID, WALL_ID, World, WorldObject, make_world
+from services.sim.world import AGENT_RADIUS_M, FLOOR_ID, WALL_ID, World, WorldObject, disc_fits, make_world
 from shared.geometry import GridSpec
 
 GIBSON_CELL_CM = 5.0
@@ -114,10 +114,7 @@ def load_gibson_world(path: str | Path, agent_radius_m: float = AGENT_RADIUS_M,
     # Physical open floor: the navigable area widened by the agent radius, minus object footprints.
     off_floor_dist_cells = cv2.distanceTransform((~navigable).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     open_floor = (off_floor_dist_cells * cell_m <= agent_radius_m) & ~objects
-    # The agent's disc may not overlap an object cell: clearance from a cell's centre to the near edge of the
-    # nearest object cell, as navigable_cells measures it for walls.
-    object_dist_cells = cv2.distanceTransform((~objects).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    navigable &= (object_dist_cells - 0.5) * cell_m >= agent_radius_m - 1e-9
+    navigable &= disc_fits(~objects, cell_m, agent_radius_m, edge_blocks=False)  # the body overlaps no object
     surface = np.where(open_floor, FLOOR_ID, WALL_ID).astype(np.int32)
 
     furniture_heights = np.zeros(grid.shape, dtype=np.float32)

@@ -115,16 +115,25 @@ class World:
         return bool(self.navigable[row, col])
 
 
-def navigable_cells(surface: np.ndarray, cell_m: float, agent_radius_m: float = AGENT_RADIUS_M) -> np.ndarray:
-    """Open-floor cells whose clearance to the nearest non-floor cell (or the grid's edge) is >= the radius.
+def disc_fits(open_cells: np.ndarray, cell_m: float, radius_m: float, edge_blocks: bool = True) -> np.ndarray:
+    """Cells where a disc of radius_m centred on the cell overlaps no cell outside open_cells.
 
-    Clearance is measured from the cell's centre to the near edge of the blocking cell (centre distance
-    minus half a cell), so the agent's disc never overlaps a blocked cell.
+    Clearance is measured from the cell's centre to the near edge of the nearest blocked cell (centre
+    distance minus half a cell). edge_blocks: the grid's edge counts as blocked.
     """
-    floor = np.pad((surface == FLOOR_ID).astype(np.uint8), 1, constant_values=0)
-    centre_dist_cells = cv2.distanceTransform(floor, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    clearance_m = (centre_dist_cells - 0.5) * cell_m
-    return (surface == FLOOR_ID) & (clearance_m >= agent_radius_m - 1e-9)
+    open_u8 = open_cells.astype(np.uint8)
+    if edge_blocks:
+        open_u8 = np.pad(open_u8, 1, constant_values=0)
+    centre_dist_cells = cv2.distanceTransform(open_u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    if edge_blocks:
+        centre_dist_cells = centre_dist_cells[1:-1, 1:-1]
+    return (centre_dist_cells - 0.5) * cell_m >= radius_m - 1e-9
+
+
+def navigable_cells(surface: np.ndarray, cell_m: float, agent_radius_m: float = AGENT_RADIUS_M) -> np.ndarray:
+    """Open-floor cells where the agent's disc overlaps no non-floor cell (nor the grid's edge)."""
+    floor = surface == FLOOR_ID
+    return floor & disc_fits(floor, cell_m, agent_radius_m)
 
 
 def make_world(name: str, grid: GridSpec, surface: np.ndarray, instances: dict[int, WorldObject],
