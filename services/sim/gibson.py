@@ -114,7 +114,7 @@ def load_gibson_world(path: str | Path, agent_radius_m: float = AGENT_RADIUS_M,
     # Physical open floor: the navigable area widened by the agent radius, minus object footprints.
     off_floor_dist_cells = cv2.distanceTransform((~navigable).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     open_floor = (off_floor_dist_cells * cell_m <= agent_radius_m) & ~objects
-    navigable &= disc_fits(~objects, cell_m, agent_radius_m, edge_blocks=False)  # the body overlaps no object
+    navigable &= disc_fits(~objects, cell_m, agent_radius_m)  # the body overlaps no object
     surface = np.where(open_floor, FLOOR_ID, WALL_ID).astype(np.int32)
 
     furniture_heights = np.zeros(grid.shape, dtype=np.float32)

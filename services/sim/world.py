@@ -115,18 +115,14 @@ class World:
         return bool(self.navigable[row, col])
 
 
-def disc_fits(open_cells: np.ndarray, cell_m: float, radius_m: float, edge_blocks: bool = True) -> np.ndarray:
-    """Cells where a disc of radius_m centred on the cell overlaps no cell outside open_cells.
+def disc_fits(open_cells: np.ndarray, cell_m: float, radius_m: float) -> np.ndarray:
+    """Cells where a disc of radius_m centred on the cell overlaps no cell outside open_cells, nor the grid's edge.
 
     Clearance is measured from the cell's centre to the near edge of the nearest blocked cell (centre
-    distance minus half a cell). edge_blocks: the grid's edge counts as blocked.
+    distance minus half a cell).
     """
-    open_u8 = open_cells.astype(np.uint8)
-    if edge_blocks:
-        open_u8 = np.pad(open_u8, 1, constant_values=0)
-    centre_dist_cells = cv2.distanceTransform(open_u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    if edge_blocks:
-        centre_dist_cells = centre_dist_cells[1:-1, 1:-1]
+    padded = np.pad(open_cells.astype(np.uint8), 1, constant_values=0)
+    centre_dist_cells = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     return (centre_dist_cells - 0.5) * cell_m >= radius_m - 1e-9
 
 
