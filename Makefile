@@ -58,7 +58,7 @@ eval-gibson: $(STAMP)
 
 # The LLM rows: lfg and its ablations with the embedded SmolLM2, on generated houses and Gibson, in folders of
 # their own so they can run for days beside the rest (each rerun resumes: results.jsonl and the answer cache
-# persist). The prompt cache makes SmolLM2 about 2.2x faster (30 s per lfg cluster set instead of 67 s)
+# persist). The prompt cache makes SmolLM2 about 2x faster (30 s per lfg cluster set instead of 60 s)
 # at the price of exact repeatability of a fresh run. `make eval-report` merges every folder into one report.
 LLM_EVAL_METHODS ?= greedy,ask,logprobs,no-cot,only-positive,lfg,lfg-rotated
 LLM_EPISODES ?= 100

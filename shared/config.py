@@ -263,7 +263,7 @@ class LlmSettings(_Settings):
     embedded_parallel: int = Field(4, ge=1, le=16, description="llama.cpp slots (requests served at once)")
     embedded_ctx_per_slot: int = Field(2048, ge=256)
     embedded_threads: int = Field(2, ge=1)
-    embedded_cache_prompt: bool = Field(False, description="reuse the shared prompt prefix: about 2.5x faster "
+    embedded_cache_prompt: bool = Field(False, description="reuse the shared prompt prefix: about 2x faster "
                                         "with SmolLM2, but a fixed seed no longer repeats exactly")
     n_samples: int = Field(10, ge=1, le=64, description="n_s: samples of each polling prompt")
     temperature: float = Field(0.8, ge=0, le=2)
