@@ -186,14 +186,19 @@ def _cmd_eval_speed(args: argparse.Namespace) -> int:
 
 
 def _cmd_llm_cache(args: argparse.Namespace) -> int:
-    """`lfg llm-bias` and `lfg llm-audit`: one JSON line per variant (and set size) of a cached-answers study."""
+    """`lfg llm-bias`, `llm-audit` and `llm-affinity`: one JSON line per variant (and set size) of a cached-answers study."""
     from services.llm.cache import position_profile, reasoning_audit
+    from shared.labelaffinity import affinity_study
 
     path = Path(args.cache)
     path = path / "llm-cache.sqlite" if path.is_dir() else path
     try:
-        lines = (position_profile(path, max_clusters=args.max_clusters) if args.command == "llm-bias"
-                 else reasoning_audit(path))
+        if args.command == "llm-bias":
+            lines = position_profile(path, max_clusters=args.max_clusters)
+        elif args.command == "llm-affinity":
+            lines = affinity_study(path, threshold=args.threshold, resamples=args.resamples, seed=args.seed)
+        else:
+            lines = reasoning_audit(path)
     except (FileNotFoundError, ValueError, sqlite3.Error) as exc:
         print(f"lfg {args.command}: {exc}", file=sys.stderr)
         return 2
@@ -346,6 +351,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("llm-audit", help="share of cached reasonings naming a cluster not shown or the example's object")
     p.add_argument("cache", help="an answer cache (.sqlite) or an eval folder holding llm-cache.sqlite")
+    p.set_defaults(fn=_cmd_llm_cache)
+
+    p = sub.add_parser("llm-affinity", help="cached votes for clusters whose labels share the goal's rooms, "
+                                            "raw and at equal place in the prompt")
+    p.add_argument("cache", help="an answer cache (.sqlite) or an eval folder holding llm-cache.sqlite")
+    p.add_argument("--threshold", type=float, default=0.5,
+                   help="a label's recipe affinity to the goal at which its cluster is on the goal's side")
+    p.add_argument("--resamples", type=int, default=1000, help="bootstrap draws over answered sets")
+    p.add_argument("--seed", type=int, default=0)
     p.set_defaults(fn=_cmd_llm_cache)
 
     p = sub.add_parser("eval-report", help="one report from the results of several evals (e.g. a sweep run apart)")

@@ -91,7 +91,7 @@ class AnswerCache:
             self._db = None
 
 
-def _cached_rows(path: Path, columns: str) -> list[tuple]:
+def cached_rows(path: Path, columns: str) -> list[tuple]:
     """Every answer's `columns`, read-only: a running service may be writing the same file."""
     if not path.is_file():
         raise FileNotFoundError(f"no answer cache at {path}")
@@ -117,7 +117,7 @@ def reasoning_audit(path: Path, example_goal: str = EXAMPLE_GOAL) -> list[dict[s
     """
     example = re.compile(rf"\b{re.escape(example_goal)}", re.IGNORECASE)
     counts: dict[str, dict[str, int]] = {}
-    for variant, goal, clusters, text in _cached_rows(path, "variant, goal, clusters, answer"):
+    for variant, goal, clusters, text in cached_rows(path, "variant, goal, clusters, answer"):
         shown = len(json.loads(clusters))
         example_was_shown = bool(example.search(goal) or example.search(clusters))
         entry = counts.setdefault(variant, {"answers": 0, "reasonings": 0, "unseen_cluster": 0, "example_goal": 0})
@@ -146,7 +146,7 @@ def position_profile(path: Path, max_clusters: int = 6) -> list[dict[str, Any]]:
     if max_clusters < 1:
         raise ValueError(f"max_clusters must be at least 1, got {max_clusters}")
     sums: dict[tuple[str, int], dict[str, Any]] = {}
-    for variant, text in _cached_rows(path, "variant, answer"):
+    for variant, text in cached_rows(path, "variant, answer"):
         answer = json.loads(text)
         pos, neg = answer.get("pos") or [], answer.get("neg") or []
         if len(pos) < 2 or len(neg) != len(pos):

@@ -1,5 +1,5 @@
-"""Studies of the answer cache (services/llm/cache.py): the position profile (`lfg llm-bias`) and the
-reasoning audit (`lfg llm-audit`)."""
+"""Studies of the answer cache: the position profile (`lfg llm-bias`) and the reasoning audit (`lfg llm-audit`)
+of services/llm/cache.py, and the label-affinity study (`lfg llm-affinity`) of shared/labelaffinity.py."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import pytest
 
 from services.llm.cache import AnswerCache, cache_key, position_profile, reasoning_audit
 from shared.cli import main
+from shared.labelaffinity import affinity_study, label_affinity, recipe_placements
 
 
 def _fill(path, answers: list[tuple[str, list, list]]) -> None:
@@ -81,3 +82,59 @@ def test_llm_audit_command_prints_one_line_per_variant_and_names_a_missing_cache
     assert (line["variant"], line["unseen_cluster"], line["example_goal"]) == ("lfg", 1, 1)
     assert main(["llm-audit", str(tmp_path / "nowhere.sqlite")]) == 2
     assert "lfg llm-audit: no answer cache" in capsys.readouterr().err
+
+
+def _fill_sets(path, answers: list[tuple[str, str, list[str], list]]) -> None:
+    cache = AnswerCache(path)
+    for i, (variant, goal, clusters, pos) in enumerate(answers):
+        cache.put(cache_key(i=i), {"pos": pos, "neg": [0.0] * len(pos)}, goal=goal, variant=variant, model="m",
+                  clusters=clusters)
+    cache.close()
+
+
+def test_label_affinity_follows_the_generators_recipes_including_chairs_at_tables():
+    placements = recipe_placements()
+    assert label_affinity("nightstand", "bed", placements) == pytest.approx(1.0)  # only in bedrooms, as beds
+    assert label_affinity("oven", "bed", placements) == 0.0
+    assert label_affinity("spaceship", "bed", placements) is None
+    assert "dining room" in placements["chair"]  # the table rule's chairs
+    assert 0.0 < label_affinity("chair", "tv", placements) < 1.0
+
+
+def test_affinity_study_separates_votes_that_follow_the_place_from_votes_that_follow_the_labels(tmp_path):
+    path = tmp_path / "llm-cache.sqlite"
+    _fill_sets(path, [
+        # by-place always votes for the last cluster; the goal's side is first in two sets of three
+        ("by-place", "bed", ["dresser, nightstand", "oven, refrigerator"], [0.0, 1.0]),
+        ("by-place", "bed", ["microwave, oven", "wardrobe"], [0.0, 1.0]),
+        ("by-place", "bed", ["dresser", "sink"], [0.0, 1.0]),
+        # by-label votes for the goal's side wherever it is listed
+        ("by-label", "bed", ["dresser", "sink"], [1.0, 0.0]),
+        ("by-label", "bed", ["oven", "nightstand, spaceship"], [0.0, 1.0]),
+        # left out: one cluster, one side only, an unknown label, a missing vote
+        ("by-label", "bed", ["dresser"], [1.0]),
+        ("by-label", "bed", ["dresser", "wardrobe"], [0.0, 1.0]),
+        ("by-label", "bed", ["spaceship", "oven"], [1.0, 0.0]),
+        ("by-label", "bed", ["dresser", "oven"], [None, 0.0]),
+    ])
+    study = {line["variant"]: line for line in affinity_study(path, resamples=200)}
+    by_place, by_label = study["by-place"], study["by-label"]
+    assert by_place["sets"] == 3 and by_place["goal_side_clusters"] == 3 and by_place["other_clusters"] == 3
+    assert by_place["goal_side_place"] == pytest.approx(1 / 3, abs=1e-3)
+    assert by_place["gap"] == pytest.approx(-1 / 3, abs=1e-3)
+    assert by_place["gap_at_equal_place"] == pytest.approx(0.0)  # place explains every vote
+    low, high = by_place["gap_at_equal_place_ci"]
+    assert low <= 0.0 <= high
+    assert by_label["sets"] == 2
+    assert by_label["gap"] == pytest.approx(1.0) and by_label["gap_at_equal_place"] == pytest.approx(1.0)
+
+
+def test_llm_affinity_command_reads_an_eval_folder_and_rejects_bad_settings(tmp_path, capsys):
+    _fill_sets(tmp_path / "llm-cache.sqlite", [("greedy", "toilet", ["shower, towel", "oven"], [1.0, 0.0])])
+    assert main(["llm-affinity", str(tmp_path), "--resamples", "50"]) == 0
+    [line] = [json.loads(text) for text in capsys.readouterr().out.splitlines()]
+    assert (line["variant"], line["gap"], line["gap_ci"]) == ("greedy", 1.0, [1.0, 1.0])
+    assert main(["llm-affinity", str(tmp_path / "nowhere.sqlite")]) == 2
+    assert "lfg llm-affinity: no answer cache" in capsys.readouterr().err
+    assert main(["llm-affinity", str(tmp_path), "--threshold", "0"]) == 2
+    assert "threshold must lie in" in capsys.readouterr().err
