@@ -186,7 +186,7 @@ def _cmd_eval_speed(args: argparse.Namespace) -> int:
 
 
 def _cmd_llm_cache(args: argparse.Namespace) -> int:
-    """`lfg llm-bias`, `llm-audit` and `llm-affinity`: one JSON line per variant (and set size) of a cached-answers study."""
+    """`lfg llm-bias`, `llm-audit` and `llm-affinity`: one JSON line per variant (and set size) of a cache study."""
     from services.llm.cache import position_profile, reasoning_audit
     from shared.labelaffinity import affinity_study
 

@@ -110,17 +110,21 @@ def affinity_study(path: Path, threshold: float = GOAL_SIDE_AFFINITY, resamples:
         draws = rng.multinomial(n_sets, np.full(n_sets, 1.0 / n_sets), size=resamples)[:, set_of]
         raw_draws, within_draws = _weighted_gap(draws.astype(float), goal_side, pos, cells, len(cell_ids))
 
-        def interval(values: np.ndarray) -> list[float | None]:
-            values = values[np.isfinite(values)]
-            return [round(float(q), 3) for q in np.quantile(values, [0.025, 0.975])] if len(values) else [None, None]
-
-        def rounded(value: float) -> float | None:
-            return round(float(value), 3) if np.isfinite(value) else None
-
         lines.append({"variant": variant, "sets": n_sets, "goal_side_clusters": int(goal_side.sum()),
                       "other_clusters": int((~goal_side).sum()),
-                      "goal_side_place": rounded(place[goal_side].mean()), "other_place": rounded(place[~goal_side].mean()),
-                      "goal_side_pos": rounded(pos[goal_side].mean()), "other_pos": rounded(pos[~goal_side].mean()),
-                      "gap": rounded(raw), "gap_ci": interval(raw_draws),
-                      "gap_at_equal_place": rounded(within), "gap_at_equal_place_ci": interval(within_draws)})
+                      "goal_side_place": _rounded(place[goal_side].mean()),
+                      "other_place": _rounded(place[~goal_side].mean()),
+                      "goal_side_pos": _rounded(pos[goal_side].mean()), "other_pos": _rounded(pos[~goal_side].mean()),
+                      "gap": _rounded(raw), "gap_ci": _interval(raw_draws),
+                      "gap_at_equal_place": _rounded(within), "gap_at_equal_place_ci": _interval(within_draws)})
     return lines
+
+
+def _rounded(value: float) -> float | None:
+    return round(float(value), 3) if np.isfinite(value) else None
+
+
+def _interval(values: np.ndarray) -> list[float | None]:
+    """The 95% percentile interval of the finite draws."""
+    values = values[np.isfinite(values)]
+    return [round(float(q), 3) for q in np.quantile(values, [0.025, 0.975])] if len(values) else [None, None]
