@@ -109,7 +109,6 @@ def affinity_study(path: Path, threshold: float = GOAL_SIDE_AFFINITY, resamples:
         (raw,), (within,) = _weighted_gap(np.ones((1, len(rows))), goal_side, pos, cells, len(cell_ids))
         draws = rng.multinomial(n_sets, np.full(n_sets, 1.0 / n_sets), size=resamples)[:, set_of]
         raw_draws, within_draws = _weighted_gap(draws.astype(float), goal_side, pos, cells, len(cell_ids))
-
         lines.append({"variant": variant, "sets": n_sets, "goal_side_clusters": int(goal_side.sum()),
                       "other_clusters": int((~goal_side).sum()),
                       "goal_side_place": _rounded(place[goal_side].mean()),
