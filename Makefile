@@ -44,8 +44,8 @@ bench: $(STAMP)
 
 EPISODES ?= 100
 # lfg and its ablations wait for the embedded model (minutes an episode on 2 cores): `make eval-llm` runs them.
-# hybrid never waits for it, so it costs what embedding does.
-EVAL_METHODS ?= fbe,oracle,random,embedding,hybrid
+# hybrid never waits for it, so it costs what embedding does. @2m and @6m: the cluster-threshold sweep.
+EVAL_METHODS ?= fbe,oracle,random,embedding,hybrid,oracle@2m,oracle@6m,random@2m,random@6m
 LLM_WAIT_S ?= 300
 
 eval: $(STAMP)
@@ -60,7 +60,7 @@ eval-gibson: $(STAMP)
 # their own so they can run for days beside the rest (each rerun resumes: results.jsonl and the answer cache
 # persist). The prompt cache makes SmolLM2 about 2x faster (30 s per lfg cluster set instead of 60 s)
 # at the price of exact repeatability of a fresh run. `make eval-report` merges every folder into one report.
-LLM_EVAL_METHODS ?= greedy,ask,logprobs,no-cot,only-positive,lfg,lfg-rotated
+LLM_EVAL_METHODS ?= greedy,ask,logprobs,no-cot,only-positive,lfg,lfg-rotated,lfg@2m,lfg@6m
 LLM_EPISODES ?= 100
 # the methods take turns of this many episodes, so that wherever a run of days stops they have about as many each
 LLM_TURN ?= 10
