@@ -240,6 +240,28 @@ def _cmd_eval_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_pairs(args: argparse.Namespace) -> int:
+    from shared.evalreport import EvalReportError, episode_outcomes, merge_results, outcome_spread, outcomes_table
+
+    try:
+        rows = merge_results([_parse_report_source(spec) for spec in args.sources])
+        outcomes = episode_outcomes(rows, baseline=args.baseline)
+        if args.methods:
+            wanted = [m.strip() for m in args.methods.split(",") if m.strip()]
+            outcomes = {m: outcomes[m] for m in wanted if m in outcomes}
+        if not outcomes:
+            raise EvalReportError("no_pairs", f"no method shares an episode with {args.baseline!r}")
+        spread = outcome_spread(rows, [args.baseline, *outcomes])
+    except EvalReportError as exc:
+        raise SystemExit(f"lfg eval-pairs: {exc}") from None
+    print(outcomes_table(outcomes, args.baseline), end="")
+    print(f"\nEpisodes all {len(spread['methods'])} methods ran: {spread['episodes']}; they end alike for all in "
+          f"{spread['all_succeed']} (all succeed) and {spread['all_fail']} (all fail), differently in "
+          f"{spread['split']} (houses: {spread['split_houses']}), where the successes are "
+          + ", ".join(f"{m} {n}" for m, n in spread["success_in_split"].items()) + ".", flush=True)
+    return 0
+
+
 def _cmd_eval_table(args: argparse.Namespace) -> int:
     from shared.evalreport import EvalReportError, embed_table, merge_results, worlds_table
 
@@ -368,6 +390,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="folder for the merged results.jsonl and the summary files")
     p.add_argument("--title", default="LFG-Nav eval")
     p.set_defaults(fn=_cmd_eval_report)
+
+    p = sub.add_parser("eval-pairs", help="episodes each method won and lost against a baseline, "
+                                          "and how many end differently among them all")
+    p.add_argument("sources", nargs="+", metavar="FOLDER[:OLD=NEW,...]",
+                   help="eval output folders or results.jsonl files, merged as eval-report does")
+    p.add_argument("--baseline", default="fbe")
+    p.add_argument("--methods", help="comma-separated methods to compare (default: all sharing episodes)")
+    p.set_defaults(fn=_cmd_eval_pairs)
 
     p = sub.add_parser("eval-table", help="one markdown line per method over several worlds (the README's table)")
     p.add_argument("worlds", nargs="+", metavar="NAME=FOLDER[,FOLDER...]",
