@@ -15,7 +15,7 @@ METHOD ?= lfg
 # lockstep: how long a step may wait for the scores of new clusters; 0 = never (the LLM runs behind)
 SCORES_WAIT_S ?= 0
 
-.PHONY: setup demo test test-slow bench bench-llm bench-eval eval eval-gibson eval-llm eval-report up router sim perception mapping llm planner compose-check clean
+.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-report up router sim perception mapping llm planner compose-check clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -60,14 +60,17 @@ eval-gibson: $(STAMP)
 # their own so they can run for days beside the rest (each rerun resumes: results.jsonl and the answer cache
 # persist). The prompt cache makes SmolLM2 about 2x faster (30 s per lfg cluster set instead of 60 s)
 # at the price of exact repeatability of a fresh run. `make eval-report` merges every folder into one report.
+# and 2 llama.cpp slots instead of 4: with the prompt cache on, fewer slots reuse each prompt's prefix more
+# often (`make bench-llm-slots`, lfg on 16-cluster sets: 50 s a set with 1 or 2 slots, 58 s with 4, 68 s with 8)
+LLM_ENV = LFG_LLM_EMBEDDED_CACHE_PROMPT=true LFG_LLM_EMBEDDED_PARALLEL=2
 LLM_EVAL_METHODS ?= greedy,ask,logprobs,no-cot,only-positive,lfg,lfg-rotated,lfg@2m,lfg@6m
 LLM_EPISODES ?= 100
 # the methods take turns of this many episodes, so that wherever a run of days stops they have about as many each
 LLM_TURN ?= 10
 eval-llm: $(STAMP)
-	LFG_LLM_EMBEDDED_CACHE_PROMPT=true $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world procedural \
+	$(LLM_ENV) $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world procedural \
 		--episodes $(LLM_EPISODES) --out runs/eval/procedural-llm --topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
-	LFG_LLM_EMBEDDED_CACHE_PROMPT=true $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world gibson \
+	$(LLM_ENV) $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world gibson \
 		--houses ../shared/data/gibson-semmap --episodes $(LLM_EPISODES) --out runs/eval/gibson-llm \
 		--topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
 
@@ -95,6 +98,12 @@ bench-eval: $(STAMP)
 		--out runs/bench/eval-lfg-processes --topology processes
 	$(PY) -m shared.cli eval-speed runs/bench/eval-inproc runs/bench/eval-processes \
 		runs/bench/eval-lfg-inproc runs/bench/eval-lfg-processes
+
+# seconds per lfg cluster set with 1, 2, 4 and 8 llama.cpp slots, prompt cache off and on (about 40 min)
+bench-llm-slots: $(STAMP)
+	for cache in false true; do for slots in 1 2 4 8; do \
+		LFG_LLM_EMBEDDED_CACHE_PROMPT=$$cache LFG_LLM_EMBEDDED_PARALLEL=$$slots LFG_LLM_CONCURRENCY=$$slots \
+		$(PY) -m shared.cli bench-llm cost --variants lfg --sets 3 || exit 1; done; done
 
 bench-llm: $(STAMP)
 	$(PY) -m shared.cli bench-llm latency --episodes 5 --delays-s 0,3
