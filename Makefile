@@ -59,9 +59,9 @@ eval-gibson: $(STAMP)
 # The LLM rows: lfg and its ablations with the embedded SmolLM2, on generated houses and Gibson, in folders of
 # their own so they can run for days beside the rest (each rerun resumes: results.jsonl and the answer cache
 # persist). The prompt cache makes SmolLM2 about 2x faster (30 s per lfg cluster set instead of 60 s)
-# at the price of exact repeatability of a fresh run. `make eval-report` merges every folder into one report.
-# and 2 llama.cpp slots instead of 4: with the prompt cache on, fewer slots reuse each prompt's prefix more
-# often (`make bench-llm-slots`, lfg on 16-cluster sets: 50 s a set with 1 or 2 slots, 58 s with 4, 68 s with 8)
+# at the price of exact repeatability of a fresh run. With it on, 2 llama.cpp slots beat the default 4, since
+# fewer slots reuse each prompt's prefix more often (`make bench-llm-slots`, lfg on 16-cluster sets: 50 s a set
+# with 1 or 2 slots, 58 s with 4, 68 s with 8). `make eval-report` merges every folder into one report.
 LLM_ENV = LFG_LLM_EMBEDDED_CACHE_PROMPT=true LFG_LLM_EMBEDDED_PARALLEL=2
 LLM_EVAL_METHODS ?= greedy,ask,logprobs,no-cot,only-positive,lfg,lfg-rotated,lfg@2m,lfg@6m
 LLM_EPISODES ?= 100

@@ -586,15 +586,13 @@ def plot_summary(summary: dict[str, dict], out_png: Path, *, title: str = "") ->
     return out_png
 
 
-# ---------------------------------------------------------------------------------------------- report
-
-
 # ------------------------------------------------------------------------------------ episode by episode
 
 def _episodes_by_method(rows: Sequence[dict]) -> dict[str, dict[tuple[str, str, int], dict]]:
     """Each method's rows keyed by episode (a later row of the same episode counts, as in the paired Δ)."""
     per_method: dict[str, dict[tuple[str, str, int], dict]] = {}
     for index, row in enumerate(rows):
+        _field(row, "success", index)  # a row without it is named here, not met as a KeyError later
         per_method.setdefault(str(_field(row, "method", index)), {})[_episode_key(row, index)] = row
     return per_method
 
@@ -663,6 +661,9 @@ def outcomes_table(outcomes: dict[str, dict[str, Any]], baseline: str) -> str:
         [[m, str(o["episodes"]), str(o["won"]), str(o["lost"]), str(o["houses_won"]), str(o["identical"]),
           turn_backs(o["baseline_turn_backs_won"]), turn_backs(o["baseline_turn_backs_lost"])]
          for m, o in outcomes.items()])) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------- report
 
 
 def merge_results(sources: Sequence[tuple[Path, dict[str, str]]]) -> list[dict]:

@@ -665,6 +665,9 @@ def test_outcome_spread_counts_episodes_that_end_differently_among_methods():
     assert outcome_spread(rows, ["fbe", "oracle"])["episodes"] == 0  # no episode both ran
     with pytest.raises(EvalReportError, match="no rows for lfg"):
         outcome_spread(rows, ["fbe", "lfg"])
+    del rows[0]["success"]
+    with pytest.raises(EvalReportError, match="row 0 has no 'success'"):
+        episode_outcomes(rows)
 
 
 def test_eval_pairs_command_prints_won_and_lost_and_names_bad_input(tmp_path):
