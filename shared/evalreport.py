@@ -283,6 +283,18 @@ def _episode_key(row: dict, index: int) -> tuple[str, str, int]:
     return str(_field(row, "house", index)), episode_id, int(_field(row, "seed", index))
 
 
+def _episodes_by_method(rows: Sequence[dict], needed: Sequence[str] = ("success",)
+                        ) -> dict[str, dict[tuple[str, str, int], dict]]:
+    """Each method's rows keyed by episode; if one method ran an episode twice, its later row counts.
+    A row without a `needed` field is named here rather than met as a KeyError later."""
+    per_method: dict[str, dict[tuple[str, str, int], dict]] = {}
+    for index, row in enumerate(rows):
+        for name in needed:
+            _field(row, name, index)
+        per_method.setdefault(str(_field(row, "method", index)), {})[_episode_key(row, index)] = row
+    return per_method
+
+
 def paired_differences(rows: Sequence[dict], baseline: str = "fbe", metric: str = "success",
                        resamples: int = 2000, seed: int = 0) -> dict[str, Interval]:
     """Mean per-episode gain over the baseline on shared episodes, which cancels out house difficulty:
@@ -294,10 +306,8 @@ def paired_differences(rows: Sequence[dict], baseline: str = "fbe", metric: str 
     inside it because a bootstrap of few, discrete differences can shrink to a point.
     If one method ran the same episode twice, its later row counts.
     """
-    per_method: dict[str, dict[tuple[str, str, int], float]] = {}
-    for index, row in enumerate(rows):
-        method = str(_field(row, "method", index))
-        per_method.setdefault(method, {})[_episode_key(row, index)] = float(_field(row, metric, index))
+    per_method = {method: {key: float(row[metric]) for key, row in episodes.items()}
+                  for method, episodes in _episodes_by_method(rows, needed=(metric,)).items()}
     reference = per_method.get(baseline)
     if reference is None:
         return {}
@@ -587,15 +597,6 @@ def plot_summary(summary: dict[str, dict], out_png: Path, *, title: str = "") ->
 
 
 # ------------------------------------------------------------------------------------ episode by episode
-
-def _episodes_by_method(rows: Sequence[dict]) -> dict[str, dict[tuple[str, str, int], dict]]:
-    """Each method's rows keyed by episode (a later row of the same episode counts, as in the paired Δ)."""
-    per_method: dict[str, dict[tuple[str, str, int], dict]] = {}
-    for index, row in enumerate(rows):
-        _field(row, "success", index)  # a row without it is named here, not met as a KeyError later
-        per_method.setdefault(str(_field(row, "method", index)), {})[_episode_key(row, index)] = row
-    return per_method
-
 
 def episode_outcomes(rows: Sequence[dict], baseline: str = "fbe") -> dict[str, dict[str, Any]]:
     """Which shared episodes each method turned from the baseline's failure into a success (won) and back
