@@ -248,7 +248,11 @@ def _cmd_eval_pairs(args: argparse.Namespace) -> int:
         outcomes = episode_outcomes(rows, baseline=args.baseline)
         if args.methods:
             wanted = [m.strip() for m in args.methods.split(",") if m.strip()]
-            outcomes = {m: outcomes[m] for m in wanted if m in outcomes}
+            unknown = [m for m in wanted if m not in outcomes]
+            if unknown:  # a typo must not silently shrink the comparison
+                raise EvalReportError("no_pairs", f"no method shares an episode with {args.baseline!r}: "
+                                                  f"no rows for {', '.join(unknown)}")
+            outcomes = {m: outcomes[m] for m in wanted}
         if not outcomes:
             raise EvalReportError("no_pairs", f"no method shares an episode with {args.baseline!r}")
         spread = outcome_spread(rows, [args.baseline, *outcomes])

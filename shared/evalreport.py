@@ -600,7 +600,7 @@ def plot_summary(summary: dict[str, dict], out_png: Path, *, title: str = "") ->
 
 def episode_outcomes(rows: Sequence[dict], baseline: str = "fbe") -> dict[str, dict[str, Any]]:
     """Which shared episodes each method turned from the baseline's failure into a success (won) and back
-    (lost), and how many it ran step for step alike: the counts behind a Δ success, which say whether a
+    (lost), and how many ended after the same steps and path length (`identical`): the counts behind a Δ success, which say whether a
     gain is a few episodes changing hands or many.
 
     `baseline_turn_backs_won` / `_lost`: the baseline's mean turn-backs in those episodes (None without any

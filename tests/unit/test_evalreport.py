@@ -645,7 +645,7 @@ def test_episodes_with_a_step_decided_on_a_timeout_are_counted_and_warned_about(
 def test_episode_outcomes_count_the_episodes_that_change_hands():
     fbe = [True, True, False, False, True]
     rows = [make_row("fbe", f"h{i % 2}", i, s, token="~aa", turn_backs=2 + 10 * (not s)) for i, s in enumerate(fbe)]
-    # random wins episodes 2 and 3 (in two houses), loses 0, runs 4 step for step alike, and 1 differently
+    # random wins episodes 2 and 3 (in two houses), loses 0, ends 4 after the same steps and path, and 1 after others
     rows += [make_row("random", f"h{i % 2}", i, s, token="~bb", steps=120 if i == 4 else 99)
              for i, s in enumerate([False, True, True, True, True])]
     rows += [make_row("random", "h1", 7, True)]  # an episode FBE did not run is left out
@@ -687,6 +687,7 @@ def test_eval_pairs_command_prints_won_and_lost_and_names_bad_input(tmp_path):
     alone = subprocess.run([sys.executable, "-m", "shared.cli", "eval-pairs", str(tmp_path), "--methods", "oracle"],
                            capture_output=True, text=True, timeout=120)
     assert alone.returncode != 0 and "no method shares an episode with 'fbe'" in alone.stderr
+    assert "no rows for oracle" in alone.stderr  # a named method without rows is an error, not dropped
     missing = subprocess.run([sys.executable, "-m", "shared.cli", "eval-pairs", str(tmp_path / "nowhere")],
                              capture_output=True, text=True, timeout=120)
     assert missing.returncode != 0 and "does not exist" in missing.stderr
