@@ -605,6 +605,8 @@ def episode_outcomes(rows: Sequence[dict], baseline: str = "fbe") -> dict[str, d
 
     `baseline_turn_backs_won` / `_lost`: the baseline's mean turn-backs in those episodes (None without any
     or where the rows do not count them), to see whether the episodes that change hands are its wandering ones.
+    `sign_test_p`: the exact two-sided McNemar p of won against lost (None if no episode changed hands): how
+    often a fair coin deciding each changed episode would give a split at least this uneven.
     """
     per_method = _episodes_by_method(rows)
     reference = per_method.get(baseline)
@@ -623,9 +625,14 @@ def episode_outcomes(rows: Sequence[dict], baseline: str = "fbe") -> dict[str, d
                                                for f in ("success", "steps", "path_length_m"))]
         outcomes[method] = {"episodes": len(shared_keys), "won": len(won), "lost": len(lost),
                             "identical": len(alike), "houses_won": len({k[0] for k in won}),
+                            "sign_test_p": _sign_test_p(len(won), len(lost)),
                             "baseline_turn_backs_won": _mean_of(reference, won, "turn_backs"),
                             "baseline_turn_backs_lost": _mean_of(reference, lost, "turn_backs")}
     return outcomes
+
+
+def _sign_test_p(won: int, lost: int) -> float | None:
+    return float(stats.binomtest(won, won + lost, 0.5).pvalue) if won + lost else None
 
 
 def _mean_of(episodes: dict[tuple[str, str, int], dict], keys: Sequence[tuple[str, str, int]],
@@ -654,13 +661,13 @@ def outcome_spread(rows: Sequence[dict], methods: Sequence[str]) -> dict[str, An
 
 def outcomes_table(outcomes: dict[str, dict[str, Any]], baseline: str) -> str:
     """`lfg eval-pairs`' markdown table, one line per method."""
-    def turn_backs(value: float | None) -> str:
-        return "" if value is None else f"{value:.1f}"
+    def figure(value: float | None, digits: int) -> str:
+        return "" if value is None else f"{value:.{digits}f}"
     return "\n".join(_table(
-        ["method", "episodes", f"won vs {baseline}", "lost", "houses won", "identical",
+        ["method", "episodes", f"won vs {baseline}", "lost", "sign test p", "houses won", "identical",
          f"{baseline} turn-backs in won", "in lost"],
-        [[m, str(o["episodes"]), str(o["won"]), str(o["lost"]), str(o["houses_won"]), str(o["identical"]),
-          turn_backs(o["baseline_turn_backs_won"]), turn_backs(o["baseline_turn_backs_lost"])]
+        [[m, str(o["episodes"]), str(o["won"]), str(o["lost"]), figure(o["sign_test_p"], 2), str(o["houses_won"]),
+          str(o["identical"]), figure(o["baseline_turn_backs_won"], 1), figure(o["baseline_turn_backs_lost"], 1)]
          for m, o in outcomes.items()])) + "\n"
 
 

@@ -650,9 +650,13 @@ def test_episode_outcomes_count_the_episodes_that_change_hands():
              for i, s in enumerate([False, True, True, True, True])]
     rows += [make_row("random", "h1", 7, True)]  # an episode FBE did not run is left out
     outcome = episode_outcomes(rows)["random"]
-    assert outcome == {"episodes": 5, "won": 2, "lost": 1, "identical": 1, "houses_won": 2,
+    assert outcome == {"episodes": 5, "won": 2, "lost": 1, "identical": 1, "houses_won": 2, "sign_test_p": 1.0,
                        "baseline_turn_backs_won": 12.0, "baseline_turn_backs_lost": 2.0}
     assert episode_outcomes(rows, baseline="oracle") == {}
+    # ten episodes won and none lost is a split a fair coin gives once in 512 (two-sided); none changed: no p
+    lopsided = [make_row("fbe", "h", i, False) for i in range(10)] + [make_row("lfg", "h", i, True) for i in range(10)]
+    assert episode_outcomes(lopsided)["lfg"]["sign_test_p"] == pytest.approx(2 / 1024)
+    assert episode_outcomes(lopsided[:10] + [make_row("lfg", "h", 0, False)])["lfg"]["sign_test_p"] is None
 
 
 def test_outcome_spread_counts_episodes_that_end_differently_among_methods():
@@ -682,7 +686,7 @@ def test_eval_pairs_command_prints_won_and_lost_and_names_bad_input(tmp_path):
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0].startswith("| method | episodes | won vs fbe | lost |")
-    assert lines[2].split(" | ")[:4] == ["| lfg", "4", "2", "1"]
+    assert lines[2].split(" | ")[:5] == ["| lfg", "4", "2", "1", "1.00"]  # exact McNemar p of 2 won, 1 lost
     assert "differently in 3 (houses: 1)" in done.stdout and "fbe 1, lfg 2" in done.stdout
     alone = subprocess.run([sys.executable, "-m", "shared.cli", "eval-pairs", str(tmp_path), "--methods", "oracle"],
                            capture_output=True, text=True, timeout=120)
