@@ -56,12 +56,16 @@ class _Running:
 
 
 class InprocStack:
-    """Interface of `shared.stack.Stack` as far as the benchmark uses it: ensure, stop, ports, endpoint."""
+    """Interface of `shared.stack.Stack` as far as the benchmark uses it: ensure, stop, ports, endpoint.
+
+    Each service binds HTTP port 0 and `http_ports` is filled in from what it got once it is ready: a
+    number picked in advance could be taken by another program before the service binds it.
+    """
 
     def __init__(self, robot_id: str, env: dict[str, str] | None = None) -> None:
         self.robot_id = robot_id
         self.router_endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.http_ports = {name: free_port() for name in ALL_SERVICES}
+        self.http_ports = {name: 0 for name in ALL_SERVICES}
         self.env = dict(env or {})
         self._router: zenoh.Session | None = None
         self._running: dict[str, _Running] = {}
@@ -72,7 +76,7 @@ class InprocStack:
 
     def ensure(self, services: tuple[str, ...] = ALL_SERVICES, timeout_s: float = 60.0) -> list[str]:
         if self._router is None:
-            self._router = open_router([self.router_endpoint])
+            self._router = self._open_router()
         started = []
         for name in services:
             if name not in self._running:
@@ -86,12 +90,23 @@ class InprocStack:
                     raise StackError(f"{name} failed to start: {running.error[0] if running.error else 'exited'}")
                 if time.monotonic() > deadline:
                     raise StackError(f"{name} not ready after {timeout_s:.0f} s")
+            self.http_ports[name] = running.runner.http_port
         return started
+
+    def _open_router(self, attempts: int = 3) -> zenoh.Session:
+        """The router's port is picked before it is bound, so another program may take it in between."""
+        for _ in range(attempts):
+            try:
+                return open_router([self.router_endpoint])
+            except zenoh.ZError as exc:
+                error, tried = exc, self.router_endpoint
+                self.router_endpoint = f"tcp/127.0.0.1:{free_port()}"
+        raise StackError(f"no router after {attempts} ports, the last {tried}: {error}")
 
     def _start(self, name: str) -> None:
         module, shell_name, settings_type = SERVICES[name]
         env = {**self.env, "LFG_ROBOT_ID": self.robot_id, "LFG_ROUTER": self.router_endpoint,
-               f"LFG_{name.upper()}_HTTP_PORT": str(self.http_ports[name])}
+               f"LFG_{name.upper()}_HTTP_PORT": "0"}
         with _environment(env):  # constructors read settings too (the embedding model's, for one)
             bus = BusSettings()
             settings = settings_type()

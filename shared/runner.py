@@ -9,6 +9,7 @@ and ``GET /metrics`` (Prometheus text).
 from __future__ import annotations
 
 import logging
+import socket
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -192,16 +193,37 @@ class ServiceRunner:
             app.include_router(router)
         return app
 
-    def _serve_http(self, app: FastAPI) -> None:
-        config = uvicorn.Config(app, host=self.settings.http_host, port=self.http_port, log_level="warning",
-                                access_log=False, lifespan="off")
+    def _bind_http(self) -> socket.socket:
+        """Bind the REST port before anything else, so a port in use stops the start instead of leaving a
+        service that is alive on the bus but has no API (uvicorn would only log it on its own thread).
+        Port 0 takes any free port; `http_port` then holds the one the system gave."""
+        host = self.settings.http_host
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        try:
+            sock = socket.create_server((host, self.http_port), family=family)
+        except OSError as exc:
+            raise ServiceStartError(f"cannot serve HTTP on {host}:{self.http_port}: {exc.strerror or exc}") from None
+        self.http_port = sock.getsockname()[1]
+        return sock
+
+    def _serve_http(self, app: FastAPI, sock: socket.socket) -> None:
+        config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off")
         self._http = uvicorn.Server(config)
-        threading.Thread(target=self._http.run, name=f"{self.shell.name}-http", daemon=True).start()
+        threading.Thread(target=self._http.run, kwargs={"sockets": [sock]}, name=f"{self.shell.name}-http",
+                         daemon=True).start()
 
     # ------------------------------------------------------------------ loop
 
     def run(self) -> None:
         """Blocks until `stop()`; every input is handled on this thread."""
+        http_socket = self._bind_http()
+        try:
+            self._run(http_socket)
+        finally:
+            if self._http is None:  # never handed to uvicorn, which otherwise closes it itself
+                http_socket.close()
+
+    def _run(self, http_socket: socket.socket) -> None:
         self._session = open_session(self.settings.router_endpoints, self.settings.connect_timeout_s,
                                      self.settings.zenoh_config_file)
         ctx = ServiceContext(self.shell.name, self.settings, self._session, self.metrics, self.inbox)
@@ -211,7 +233,7 @@ class ServiceRunner:
             # alive means ready: a service whose setup is slow (a model loading) is not counted as up before
             token = self._session.liveliness().declare_token(liveliness_key(self.settings.robot_id, self.shell.name))
             self._state = self.shell.state()
-            self._serve_http(self._app(ctx))
+            self._serve_http(self._app(ctx), http_socket)
             log.info("service up", extra={"robot_id": self.settings.robot_id, "http_port": self.http_port,
                                           "router": self.settings.router})
             self.ready.set()

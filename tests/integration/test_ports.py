@@ -1,0 +1,70 @@
+"""A service whose REST port is taken stops at start with a clear error instead of running without its
+API; an in-process stack takes whatever ports the system gives, so no other program can race it."""
+
+from __future__ import annotations
+
+import socket
+
+import httpx
+import pytest
+
+from shared.config import BusSettings
+from shared.inproc import InprocStack
+from shared.runner import ServiceRunner, ServiceShell, ServiceStartError
+from shared.stack import ALL_SERVICES, Stack, StackError
+
+pytestmark = pytest.mark.integration
+
+
+class _Idle(ServiceShell):
+    name = "idle"
+
+    def setup(self, ctx) -> None:
+        self.set_up = True
+
+    def state(self) -> dict:
+        return {}
+
+
+@pytest.fixture()
+def taken_port():
+    with socket.create_server(("127.0.0.1", 0)) as holder:
+        yield holder.getsockname()[1]
+
+
+def test_a_runner_whose_port_is_taken_raises_before_it_touches_the_bus_or_the_shell(taken_port):
+    shell = _Idle()
+    # no router listens on this endpoint: a runner that got as far as the bus would wait for it, not raise
+    settings = BusSettings(router="tcp/127.0.0.1:9", connect_timeout_s=30)
+    runner = ServiceRunner(shell, settings, taken_port)
+    with pytest.raises(ServiceStartError, match=f"127.0.0.1:{taken_port}.*in use"):
+        runner.run()
+    assert not runner.ready.is_set() and not hasattr(shell, "set_up")
+
+
+def test_a_service_process_whose_port_is_taken_exits_and_the_stack_names_it(tmp_path, taken_port):
+    stack = Stack.on_free_ports("port1", log_dir=tmp_path)
+    stack.http_ports["sim"] = taken_port
+    with stack:
+        with pytest.raises(StackError, match="sim exited"):
+            stack.ensure(("sim",), timeout_s=60)
+    log = (tmp_path / "sim.log").read_text()
+    assert f"cannot serve HTTP on 127.0.0.1:{taken_port}" in log, log[-2000:]
+
+
+def test_an_inproc_stack_serves_every_api_on_the_port_it_reports(taken_port):
+    with InprocStack("port2", {"LFG_LLM_VARIANT": "random", "LFG_LLM_CACHE_PATH": ""}) as stack:
+        stack.ensure(ALL_SERVICES, timeout_s=60)
+        ports = stack.http_ports
+        assert len(set(ports.values())) == len(ALL_SERVICES) and taken_port not in ports.values()
+        for name, port in ports.items():
+            health = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).json()
+            assert health["service"] == name and health["bus_connected"], health
+
+
+def test_an_inproc_stack_moves_its_router_off_a_port_that_was_taken_after_it_was_picked(taken_port):
+    with InprocStack("port3", {}) as stack:
+        stack.router_endpoint = f"tcp/127.0.0.1:{taken_port}"
+        stack.ensure(("sim",), timeout_s=60)
+        assert stack.router_endpoint != f"tcp/127.0.0.1:{taken_port}"
+        assert httpx.get(f"http://127.0.0.1:{stack.http_ports['sim']}/healthz", timeout=5).json()["bus_connected"]
