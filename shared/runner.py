@@ -8,8 +8,10 @@ and ``GET /metrics`` (Prometheus text).
 
 from __future__ import annotations
 
+import errno
 import logging
 import socket
+import sys
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -135,6 +137,13 @@ class ServiceStartError(RuntimeError):
     """A service cannot start (a model file missing, a backend unreachable): it exits with this message."""
 
 
+EXIT_PORT_IN_USE = 75  # EX_TEMPFAIL: a stack that picked the port itself may start the service on another
+
+
+class PortInUse(ServiceStartError):
+    """The REST port is taken."""
+
+
 class ServiceShell(ABC):
     """A service's thin shell: it declares inputs in `setup` and keeps its state in itself."""
 
@@ -202,7 +211,8 @@ class ServiceRunner:
         try:
             sock = socket.create_server((host, self.http_port), family=family)
         except OSError as exc:
-            raise ServiceStartError(f"cannot serve HTTP on {host}:{self.http_port}: {exc.strerror or exc}") from None
+            error = PortInUse if exc.errno == errno.EADDRINUSE else ServiceStartError
+            raise error(f"cannot serve HTTP on {host}:{self.http_port}: {exc.strerror or exc}") from None
         self.http_port = sock.getsockname()[1]
         return sock
 
@@ -347,7 +357,9 @@ def run_service(shell: ServiceShell, settings: BusSettings, http_port: int) -> N
     try:
         runner.run()
     except ServiceStartError as exc:
-        raise SystemExit(f"{shell.name}: cannot start: {exc}") from None
+        print(f"{shell.name}: cannot start: {exc}", file=sys.stderr, flush=True)
+        raise SystemExit(EXIT_PORT_IN_USE if isinstance(exc, PortInUse) else 1) from None
 
 
-__all__ = ["ServiceShell", "ServiceContext", "ServiceRunner", "ServiceStartError", "run_service", "ANY_ROBOT"]
+__all__ = ["ServiceShell", "ServiceContext", "ServiceRunner", "ServiceStartError", "PortInUse", "EXIT_PORT_IN_USE",
+           "run_service", "ANY_ROBOT"]

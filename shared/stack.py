@@ -17,6 +17,7 @@ import zenoh
 from shared.bus import BusUnavailable, open_session, zenoh_config
 from shared.config import DEFAULT_PORTS, DEFAULT_ROUTER_ENDPOINT
 from shared.keys import liveliness_pattern
+from shared.runner import EXIT_PORT_IN_USE
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +57,12 @@ def alive_services(session: zenoh.Session, robot: str) -> set[str]:
 
 @dataclass
 class Stack:
-    """Processes of one stack. `env` adds settings (LFG_*) to every child's environment."""
+    """Processes of one stack. `env` adds settings (LFG_*) to every child's environment.
+
+    With `own_ports` (as `on_free_ports` makes it), a service that finds its REST port taken is started
+    again on another: a free port is picked before the child binds it, and another program may take it
+    in between. Ports the user chose are never changed; the stack fails instead.
+    """
 
     robot_id: str = "r1"
     router_endpoint: str = DEFAULT_ROUTER_ENDPOINT
@@ -64,12 +70,14 @@ class Stack:
     env: dict[str, str] = field(default_factory=dict)
     log_dir: Path | None = None
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+    own_ports: bool = False
+    port_retries: int = 3
 
     @classmethod
     def on_free_ports(cls, robot_id: str, **kwargs) -> "Stack":
         """A stack on free loopback ports, so it cannot collide with one already running (tests, bench)."""
         return cls(robot_id=robot_id, router_endpoint=f"tcp/127.0.0.1:{free_port()}",
-                   http_ports={name: free_port() for name in ALL_SERVICES}, **kwargs)
+                   http_ports={name: free_port() for name in ALL_SERVICES}, own_ports=True, **kwargs)
 
     def _child_env(self, service: str | None = None) -> dict[str, str]:
         env = dict(os.environ)
@@ -116,12 +124,22 @@ class Stack:
 
     def wait_alive(self, session: zenoh.Session, services: tuple[str, ...], timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
+        moved = 0
         while True:
             up = alive_services(session, self.robot_id)
             if set(services) <= up:
                 return
-            for name, proc in self.processes.items():
-                if proc.poll() is not None:
+            for name, proc in list(self.processes.items()):
+                if proc.poll() is None:
+                    continue
+                if (proc.returncode == EXIT_PORT_IN_USE and self.own_ports and name in self.http_ports
+                        and moved < self.port_retries):
+                    moved += 1
+                    log.warning("REST port taken, starting again on another",
+                                extra={"service": name, "port": self.http_ports[name]})
+                    self.http_ports[name] = free_port()
+                    self.start_service(name)
+                else:
                     raise StackError(f"{name} exited with code {proc.returncode} during start-up"
                                      + (f" (log: {self.log_dir / (name + '.log')})" if self.log_dir else ""))
             if time.monotonic() > deadline:

@@ -1,5 +1,6 @@
 """A service whose REST port is taken stops at start with a clear error instead of running without its
-API; an in-process stack takes whatever ports the system gives, so no other program can race it."""
+API. A stack that picked the port itself starts it again on another; an in-process stack takes whatever
+ports the system gives, so no other program can race it."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import pytest
 
 from shared.config import BusSettings
 from shared.inproc import InprocStack
-from shared.runner import ServiceRunner, ServiceShell, ServiceStartError
-from shared.stack import ALL_SERVICES, Stack, StackError
+from shared.runner import EXIT_PORT_IN_USE, PortInUse, ServiceRunner, ServiceShell
+from shared.stack import ALL_SERVICES, Stack, StackError, free_port
 
 pytestmark = pytest.mark.integration
 
@@ -37,19 +38,33 @@ def test_a_runner_whose_port_is_taken_raises_before_it_touches_the_bus_or_the_sh
     # no router listens on this endpoint: a runner that got as far as the bus would wait for it, not raise
     settings = BusSettings(router="tcp/127.0.0.1:9", connect_timeout_s=30)
     runner = ServiceRunner(shell, settings, taken_port)
-    with pytest.raises(ServiceStartError, match=f"127.0.0.1:{taken_port}.*in use"):
+    with pytest.raises(PortInUse, match=f"127.0.0.1:{taken_port}.*in use"):
         runner.run()
     assert not runner.ready.is_set() and not hasattr(shell, "set_up")
 
 
-def test_a_service_process_whose_port_is_taken_exits_and_the_stack_names_it(tmp_path, taken_port):
-    stack = Stack.on_free_ports("port1", log_dir=tmp_path)
-    stack.http_ports["sim"] = taken_port
+def test_a_service_process_on_a_port_the_user_chose_and_found_taken_exits_and_the_stack_names_it(
+        tmp_path, taken_port):
+    stack = Stack("port1", router_endpoint=f"tcp/127.0.0.1:{free_port()}", http_ports={"sim": taken_port},
+                  log_dir=tmp_path)
     with stack:
-        with pytest.raises(StackError, match="sim exited"):
+        with pytest.raises(StackError, match=f"sim exited with code {EXIT_PORT_IN_USE}"):
             stack.ensure(("sim",), timeout_s=60)
+    assert stack.http_ports["sim"] == taken_port  # a chosen port is never changed behind the user's back
     log = (tmp_path / "sim.log").read_text()
     assert f"cannot serve HTTP on 127.0.0.1:{taken_port}" in log, log[-2000:]
+
+
+def test_a_stack_on_free_ports_starts_a_service_again_when_its_port_was_taken_in_the_meantime(
+        tmp_path, taken_port):
+    stack = Stack.on_free_ports("port4", log_dir=tmp_path)
+    stack.http_ports["sim"] = taken_port  # as if another program had bound it after the stack picked it
+    with stack:
+        stack.ensure(("sim",), timeout_s=60)
+        port = stack.http_ports["sim"]
+        assert port != taken_port
+        assert httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).json()["service"] == "sim"
+    assert "cannot serve HTTP" in (tmp_path / "sim.log").read_text()
 
 
 def test_an_inproc_stack_serves_every_api_on_the_port_it_reports(taken_port):
