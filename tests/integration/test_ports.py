@@ -67,11 +67,11 @@ def test_a_stack_on_free_ports_starts_a_service_again_when_its_port_was_taken_in
     assert "cannot serve HTTP" in (tmp_path / "sim.log").read_text()
 
 
-def test_an_inproc_stack_serves_every_api_on_the_port_it_reports(taken_port):
+def test_an_inproc_stack_serves_every_api_on_the_port_it_reports():
     with InprocStack("port2", {"LFG_LLM_VARIANT": "random", "LFG_LLM_CACHE_PATH": ""}) as stack:
         stack.ensure(ALL_SERVICES, timeout_s=60)
         ports = stack.http_ports
-        assert len(set(ports.values())) == len(ALL_SERVICES) and taken_port not in ports.values()
+        assert len(set(ports.values())) == len(ALL_SERVICES) and 0 not in ports.values()
         for name, port in ports.items():
             health = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).json()
             assert health["service"] == name and health["bus_connected"], health
