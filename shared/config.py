@@ -19,6 +19,9 @@ from shared.keys import validate_chunk
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_PORTS = {"sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105}
+# A service exits with this (EX_TEMPFAIL) when its REST port is taken: a stack that picked the port
+# itself may start it again on another
+EXIT_PORT_IN_USE = 75
 # Generated episodes start this far (geodesic metres) from the goal. With starts from 1.5 m, the
 # ground-truth oracle gained nothing over FBE on the Gibson episodes that began under 5 m away
 # (68 of 100), and 13 points of success on the others: near starts leave no search to guide.

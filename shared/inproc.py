@@ -95,13 +95,14 @@ class InprocStack:
 
     def _open_router(self, attempts: int = 3) -> zenoh.Session:
         """The router's port is picked before it is bound, so another program may take it in between."""
-        for _ in range(attempts):
+        for attempt in range(attempts):
+            if attempt:
+                self.router_endpoint = f"tcp/127.0.0.1:{free_port()}"
             try:
                 return open_router([self.router_endpoint])
             except zenoh.ZError as exc:
-                error, tried = exc, self.router_endpoint
-                self.router_endpoint = f"tcp/127.0.0.1:{free_port()}"
-        raise StackError(f"no router after {attempts} ports, the last {tried}: {error}")
+                error = exc
+        raise StackError(f"no router after {attempts} ports, the last {self.router_endpoint}: {error}")
 
     def _start(self, name: str) -> None:
         module, shell_name, settings_type = SERVICES[name]

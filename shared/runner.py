@@ -24,7 +24,7 @@ from fastapi import APIRouter, FastAPI, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
 from shared.bus import Envelope, Inbox, is_connected, open_session
-from shared.config import BusSettings
+from shared.config import EXIT_PORT_IN_USE, BusSettings
 from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_key, robot_of
 from shared.logs import OnceEvery
 from shared.messages import DecodeError, Message, decode, encode, stream_types
@@ -135,9 +135,6 @@ class ServiceContext:
 
 class ServiceStartError(RuntimeError):
     """A service cannot start (a model file missing, a backend unreachable): it exits with this message."""
-
-
-EXIT_PORT_IN_USE = 75  # EX_TEMPFAIL: a stack that picked the port itself may start the service on another
 
 
 class PortInUse(ServiceStartError):
@@ -361,5 +358,5 @@ def run_service(shell: ServiceShell, settings: BusSettings, http_port: int) -> N
         raise SystemExit(EXIT_PORT_IN_USE if isinstance(exc, PortInUse) else 1) from None
 
 
-__all__ = ["ServiceShell", "ServiceContext", "ServiceRunner", "ServiceStartError", "PortInUse", "EXIT_PORT_IN_USE",
-           "run_service", "ANY_ROBOT"]
+__all__ = ["ServiceShell", "ServiceContext", "ServiceRunner", "ServiceStartError", "PortInUse", "run_service",
+           "ANY_ROBOT"]

@@ -15,15 +15,15 @@ from pathlib import Path
 import zenoh
 
 from shared.bus import BusUnavailable, open_session, zenoh_config
-from shared.config import DEFAULT_PORTS, DEFAULT_ROUTER_ENDPOINT
+from shared.config import DEFAULT_PORTS, DEFAULT_ROUTER_ENDPOINT, EXIT_PORT_IN_USE
 from shared.keys import liveliness_pattern
-from shared.runner import EXIT_PORT_IN_USE
 
 log = logging.getLogger(__name__)
 
 ROBOT_SERVICES = ("sim", "perception", "mapping", "planner")
 LAPTOP_SERVICES = ("llm",)
 ALL_SERVICES = ROBOT_SERVICES + LAPTOP_SERVICES
+PORT_RETRIES = 3  # restarts, per start-up, of services whose free port was taken before they bound it
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -71,7 +71,6 @@ class Stack:
     log_dir: Path | None = None
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
     own_ports: bool = False
-    port_retries: int = 3
 
     @classmethod
     def on_free_ports(cls, robot_id: str, **kwargs) -> "Stack":
@@ -133,7 +132,7 @@ class Stack:
                 if proc.poll() is None:
                     continue
                 if (proc.returncode == EXIT_PORT_IN_USE and self.own_ports and name in self.http_ports
-                        and moved < self.port_retries):
+                        and moved < PORT_RETRIES):
                     moved += 1
                     log.warning("REST port taken, starting again on another",
                                 extra={"service": name, "port": self.http_ports[name]})

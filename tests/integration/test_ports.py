@@ -9,9 +9,9 @@ import socket
 import httpx
 import pytest
 
-from shared.config import BusSettings
+from shared.config import EXIT_PORT_IN_USE, BusSettings
 from shared.inproc import InprocStack
-from shared.runner import EXIT_PORT_IN_USE, PortInUse, ServiceRunner, ServiceShell
+from shared.runner import PortInUse, ServiceRunner, ServiceShell
 from shared.stack import ALL_SERVICES, Stack, StackError, free_port
 
 pytestmark = pytest.mark.integration
