@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import threading
 
+import zenoh
+
 from shared.bus import open_router
-from shared.config import RouterSettings
+from shared.config import EXIT_PORT_IN_USE, RouterSettings
 
 log = logging.getLogger(__name__)
 
@@ -18,7 +21,11 @@ def run_router(settings: RouterSettings | None = None, listen: str | None = None
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    session = open_router(endpoints)
+    try:
+        session = open_router(endpoints)
+    except zenoh.ZError as exc:  # a stack that picked the port itself tries another on EXIT_PORT_IN_USE
+        print(f"router: cannot listen on {', '.join(endpoints)}: {exc}", file=sys.stderr, flush=True)
+        raise SystemExit(EXIT_PORT_IN_USE if "Address already in use" in str(exc) else 1) from None
     log.info("router up", extra={"listen": endpoints, "zid": str(session.zid())})
     print(f"lfg router listening on {', '.join(endpoints)}", flush=True)
     try:

@@ -108,7 +108,7 @@ class Stack:
         """Start the router and whichever services are not already up; returns what it started."""
         started: list[str] = []
         if not router_reachable(self.router_endpoint):
-            self.start_router()
+            self._start_router(timeout_s)
             started.append("router")
         session = open_session([self.router_endpoint], timeout_s=timeout_s)
         try:
@@ -120,6 +120,27 @@ class Stack:
         finally:
             session.close()
         return started
+
+    def _start_router(self, timeout_s: float) -> None:
+        """Start the router and wait until it answers, so one that cannot listen is named, not waited for."""
+        deadline = time.monotonic() + timeout_s
+        moved = 0
+        self.start_router()
+        while not router_reachable(self.router_endpoint):
+            code = self.processes["router"].poll()
+            if code == EXIT_PORT_IN_USE and self.own_ports and moved < PORT_RETRIES:
+                moved += 1
+                log.warning("router port taken, starting it again on another", extra={"endpoint": self.router_endpoint})
+                self.router_endpoint = f"tcp/127.0.0.1:{free_port()}"
+                self.start_router()
+            elif code is not None:
+                raise StackError(self._exited("router", code))
+            elif time.monotonic() > deadline:
+                raise StackError(f"router not reachable at {self.router_endpoint} after {timeout_s:.0f} s")
+
+    def _exited(self, name: str, code: int) -> str:
+        return (f"{name} exited with code {code} during start-up"
+                + (f" (log: {self.log_dir / (name + '.log')})" if self.log_dir else ""))
 
     def wait_alive(self, session: zenoh.Session, services: tuple[str, ...], timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -139,8 +160,7 @@ class Stack:
                     self.http_ports[name] = free_port()
                     self.start_service(name)
                 else:
-                    raise StackError(f"{name} exited with code {proc.returncode} during start-up"
-                                     + (f" (log: {self.log_dir / (name + '.log')})" if self.log_dir else ""))
+                    raise StackError(self._exited(name, proc.returncode))
             if time.monotonic() > deadline:
                 raise StackError(f"services not up after {timeout_s:.0f} s: {sorted(set(services) - up)}")
             time.sleep(0.2)

@@ -1,6 +1,6 @@
 """A service whose REST port is taken stops at start with a clear error instead of running without its
 API. A stack that picked the port itself starts it again on another; an in-process stack takes whatever
-ports the system gives, so no other program can race it."""
+ports the system gives, so no other program can race it. The router's port is handled the same way."""
 
 from __future__ import annotations
 
@@ -83,3 +83,22 @@ def test_an_inproc_stack_moves_its_router_off_a_port_that_was_taken_after_it_was
         stack.ensure(("sim",), timeout_s=60)
         assert stack.router_endpoint != f"tcp/127.0.0.1:{taken_port}"
         assert httpx.get(f"http://127.0.0.1:{stack.http_ports['sim']}/healthz", timeout=5).json()["bus_connected"]
+
+
+def test_a_process_stack_on_a_router_port_the_user_chose_and_found_taken_names_the_router(tmp_path, taken_port):
+    stack = Stack("port5", router_endpoint=f"tcp/127.0.0.1:{taken_port}", log_dir=tmp_path)
+    with stack:
+        with pytest.raises(StackError, match=f"router exited with code {EXIT_PORT_IN_USE}"):
+            stack.ensure(("sim",), timeout_s=60)
+    assert stack.router_endpoint == f"tcp/127.0.0.1:{taken_port}" and "sim" not in stack.processes
+    assert "Address already in use" in (tmp_path / "router.log").read_text()
+
+
+def test_a_process_stack_on_free_ports_moves_its_router_off_a_port_that_was_taken(tmp_path, taken_port):
+    stack = Stack.on_free_ports("port6", log_dir=tmp_path)
+    stack.router_endpoint = f"tcp/127.0.0.1:{taken_port}"  # as if another program had bound it in the meantime
+    with stack:
+        stack.ensure(("sim",), timeout_s=60)
+        assert stack.router_endpoint != f"tcp/127.0.0.1:{taken_port}"
+        health = httpx.get(f"http://127.0.0.1:{stack.http_ports['sim']}/healthz", timeout=5).json()
+        assert health["bus_connected"], health
