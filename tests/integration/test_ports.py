@@ -90,7 +90,8 @@ def test_a_process_stack_on_a_router_port_the_user_chose_and_found_taken_names_t
     with stack:
         with pytest.raises(StackError, match=f"router exited with code {EXIT_PORT_IN_USE}"):
             stack.ensure(("sim",), timeout_s=60)
-    assert stack.router_endpoint == f"tcp/127.0.0.1:{taken_port}" and "sim" not in stack.processes
+        assert "sim" not in stack.processes  # checked before stop(), which forgets every process
+    assert stack.router_endpoint == f"tcp/127.0.0.1:{taken_port}"
     assert "Address already in use" in (tmp_path / "router.log").read_text()
 
 
