@@ -22,7 +22,7 @@ from shared.bus import open_router
 from shared.config import (BusSettings, LlmSettings, MappingSettings, PerceptionSettings, PlannerSettings,
                            SimSettings)
 from shared.runner import ServiceRunner
-from shared.stack import ALL_SERVICES, StackError, free_port
+from shared.stack import ALL_SERVICES, StackError, free_endpoint
 
 SERVICES = {  # name -> (module, shell class, settings class)
     "sim": ("services.sim.service", "SimService", SimSettings),
@@ -64,7 +64,7 @@ class InprocStack:
 
     def __init__(self, robot_id: str, env: dict[str, str] | None = None) -> None:
         self.robot_id = robot_id
-        self.router_endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.router_endpoint = free_endpoint()
         self.http_ports = {name: 0 for name in ALL_SERVICES}
         self.env = dict(env or {})
         self._router: zenoh.Session | None = None
@@ -97,7 +97,7 @@ class InprocStack:
         """The router's port is picked before it is bound, so another program may take it in between."""
         for attempt in range(attempts):
             if attempt:
-                self.router_endpoint = f"tcp/127.0.0.1:{free_port()}"
+                self.router_endpoint = free_endpoint()
             try:
                 return open_router([self.router_endpoint])
             except zenoh.ZError as exc:

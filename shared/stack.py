@@ -23,7 +23,7 @@ log = logging.getLogger(__name__)
 ROBOT_SERVICES = ("sim", "perception", "mapping", "planner")
 LAPTOP_SERVICES = ("llm",)
 ALL_SERVICES = ROBOT_SERVICES + LAPTOP_SERVICES
-PORT_RETRIES = 3  # restarts, per start-up, of services whose free port was taken before they bound it
+PORT_RETRIES = 3  # restarts, per start-up, of the router and of the services whose free port was taken
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -35,6 +35,11 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def free_endpoint() -> str:
+    """A loopback router endpoint on a port free now (another program may still take it first)."""
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 def router_reachable(endpoint: str) -> bool:
@@ -59,9 +64,10 @@ def alive_services(session: zenoh.Session, robot: str) -> set[str]:
 class Stack:
     """Processes of one stack. `env` adds settings (LFG_*) to every child's environment.
 
-    With `own_ports` (as `on_free_ports` makes it), a service that finds its REST port taken is started
-    again on another: a free port is picked before the child binds it, and another program may take it
-    in between. Ports the user chose are never changed; the stack fails instead.
+    With `own_ports` (as `on_free_ports` makes it), a service that finds its REST port taken, or a router
+    its listening port, is started again on another: a free port is picked before the child binds it,
+    and another program may take it in between. Ports the user chose are never changed; the stack fails
+    instead.
     """
 
     robot_id: str = "r1"
@@ -75,7 +81,7 @@ class Stack:
     @classmethod
     def on_free_ports(cls, robot_id: str, **kwargs) -> "Stack":
         """A stack on free loopback ports, so it cannot collide with one already running (tests, bench)."""
-        return cls(robot_id=robot_id, router_endpoint=f"tcp/127.0.0.1:{free_port()}",
+        return cls(robot_id=robot_id, router_endpoint=free_endpoint(),
                    http_ports={name: free_port() for name in ALL_SERVICES}, own_ports=True, **kwargs)
 
     def _child_env(self, service: str | None = None) -> dict[str, str]:
@@ -131,7 +137,7 @@ class Stack:
             if code == EXIT_PORT_IN_USE and self.own_ports and moved < PORT_RETRIES:
                 moved += 1
                 log.warning("router port taken, starting it again on another", extra={"endpoint": self.router_endpoint})
-                self.router_endpoint = f"tcp/127.0.0.1:{free_port()}"
+                self.router_endpoint = free_endpoint()
                 self.start_router()
             elif code is not None:
                 raise StackError(self._exited("router", code))
@@ -196,5 +202,5 @@ def services_for(method_name: str) -> tuple[str, ...]:
     return ROBOT_SERVICES + (LAPTOP_SERVICES if method(method_name).variant else ())
 
 
-__all__ = ["Stack", "StackError", "BusUnavailable", "free_port", "alive_services", "services_for",
-           "ROBOT_SERVICES", "LAPTOP_SERVICES", "ALL_SERVICES"]
+__all__ = ["Stack", "StackError", "BusUnavailable", "free_port", "free_endpoint", "alive_services",
+           "services_for", "ROBOT_SERVICES", "LAPTOP_SERVICES", "ALL_SERVICES"]
