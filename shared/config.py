@@ -174,6 +174,9 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("no-cot", "lfg", "no-cot"),
     Method("ask", "lfg", "ask"),
     Method("random", "lfg", "random"),
+    # a control for the score audit: greedy's planner on scores that know nothing, so that what greedy's
+    # AUC owes to how its planner picks the clusters it sees can be told from what its model knows
+    Method("greedy-random", "greedy", "random"),
     Method("logprobs", "lfg", "logprobs"),
     Method("embedding", "lfg", "embedding"),
     Method("lfg-rotated", "lfg", "lfg-rotated"),
