@@ -15,7 +15,7 @@ METHOD ?= lfg
 # lockstep: how long a step may wait for the scores of new clusters; 0 = never (the LLM runs behind)
 SCORES_WAIT_S ?= 0
 
-.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-report up router sim perception mapping llm planner compose-check clean
+.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-report eval-random-seeds eval-random-seeds-report up router sim perception mapping llm planner compose-check clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -45,7 +45,7 @@ bench: $(STAMP)
 EPISODES ?= 100
 # lfg and its ablations wait for the embedded model (minutes an episode on 2 cores): `make eval-llm` runs them.
 # hybrid never waits for it, so it costs what embedding does. @2m and @6m: the cluster-threshold sweep.
-EVAL_METHODS ?= fbe,oracle,random,embedding,hybrid,oracle@2m,oracle@6m,random@2m,random@6m
+EVAL_METHODS ?= fbe,oracle,random,embedding,hybrid,oracle@2m,oracle@6m,random@2m,random@6m,greedy-random
 LLM_WAIT_S ?= 300
 
 eval: $(STAMP)
@@ -85,6 +85,27 @@ eval-report: $(STAMP)
 		--out runs/eval/report-gibson --title "LFG-Nav eval: Gibson houses")
 	$(PY) -m shared.cli eval-table --out runs/eval/report-table.md --into README.md \
 		"generated houses=$(subst $(space),$(comma),$(GENERATED_RUNS))" "Gibson=$(subst $(space),$(comma),$(GIBSON_RUNS))"
+
+# The random scorer at LLM seeds 1 to 4 (the record's random row is seed 0) on the record's episodes: how far
+# scores that know nothing move success, SPL and the score AUC by the draw alone. One report per world, each
+# seed's row renamed random-sN beside the record's FBE and random (about 7 min a seed and world on 2 cores).
+RANDOM_SEEDS ?= 1 2 3 4
+eval-random-seeds: $(STAMP)
+	for s in $(RANDOM_SEEDS); do \
+		LFG_LLM_SEED=$$s $(PY) -m shared.cli eval --methods random --world procedural --episodes $(EPISODES) \
+			--out runs/eval/random-seeds/procedural-s$$s --topology inproc --scores-wait-s $(LLM_WAIT_S) || exit 1; \
+		LFG_LLM_SEED=$$s $(PY) -m shared.cli eval --methods random --world gibson --houses ../shared/data/gibson-semmap \
+			--episodes $(EPISODES) --out runs/eval/random-seeds/gibson-s$$s --topology inproc \
+			--scores-wait-s $(LLM_WAIT_S) || exit 1; done
+	$(MAKE) eval-random-seeds-report
+
+eval-random-seeds-report: $(STAMP)
+	$(PY) -m shared.cli eval-report runs/eval/procedural \
+		$(foreach s,$(RANDOM_SEEDS),runs/eval/random-seeds/procedural-s$(s):random=random-s$(s)) \
+		--out runs/eval/report-random-seeds-procedural --title "LFG-Nav eval: random scores at five seeds, generated houses"
+	$(PY) -m shared.cli eval-report runs/eval/gibson \
+		$(foreach s,$(RANDOM_SEEDS),runs/eval/random-seeds/gibson-s$(s):random=random-s$(s)) \
+		--out runs/eval/report-random-seeds-gibson --title "LFG-Nav eval: random scores at five seeds, Gibson houses"
 
 # episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with
 # processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)
