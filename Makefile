@@ -102,10 +102,10 @@ eval-random-seeds: $(STAMP)
 eval-random-seeds-report: $(STAMP)
 	$(PY) -m shared.cli eval-report runs/eval/procedural \
 		$(foreach s,$(RANDOM_SEEDS),runs/eval/random-seeds/procedural-s$(s):random=random-s$(s)) \
-		--out runs/eval/report-random-seeds-procedural --title "LFG-Nav eval: random scores at five seeds, generated houses"
+		--out runs/eval/report-random-seeds-procedural --title "LFG-Nav eval: random scores at seeds 0 $(RANDOM_SEEDS), generated houses"
 	$(PY) -m shared.cli eval-report runs/eval/gibson \
 		$(foreach s,$(RANDOM_SEEDS),runs/eval/random-seeds/gibson-s$(s):random=random-s$(s)) \
-		--out runs/eval/report-random-seeds-gibson --title "LFG-Nav eval: random scores at five seeds, Gibson houses"
+		--out runs/eval/report-random-seeds-gibson --title "LFG-Nav eval: random scores at seeds 0 $(RANDOM_SEEDS), Gibson houses"
 
 # episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with
 # processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)
