@@ -174,8 +174,8 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("no-cot", "lfg", "no-cot"),
     Method("ask", "lfg", "ask"),
     Method("random", "lfg", "random"),
-    # a control for the score audit: greedy's planner on scores that know nothing, so that what greedy's
-    # AUC owes to how its planner picks the clusters it sees can be told from what its model knows
+    # a control: greedy's planner on scores that know nothing, so that what greedy's results (success, SPL,
+    # score AUC) owe to its planner can be told from what they owe to its model
     Method("greedy-random", "greedy", "random"),
     Method("logprobs", "lfg", "logprobs"),
     Method("embedding", "lfg", "embedding"),
