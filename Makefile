@@ -99,13 +99,13 @@ eval-random-seeds: $(STAMP)
 			--scores-wait-s $(LLM_WAIT_S) || exit 1; done
 	$(MAKE) eval-random-seeds-report
 
+# $(call random_seeds_report,WORLD,TITLE): the record's folder of WORLD and each seed's, its random renamed
+random_seeds_report = $(PY) -m shared.cli eval-report runs/eval/$(1) \
+	$(foreach s,$(RANDOM_SEEDS),runs/eval/random-seeds/$(1)-s$(s):random=random-s$(s)) \
+	--out runs/eval/report-random-seeds-$(1) --title "LFG-Nav eval: random scores at seeds 0 $(RANDOM_SEEDS), $(2)"
 eval-random-seeds-report: $(STAMP)
-	$(PY) -m shared.cli eval-report runs/eval/procedural \
-		$(foreach s,$(RANDOM_SEEDS),runs/eval/random-seeds/procedural-s$(s):random=random-s$(s)) \
-		--out runs/eval/report-random-seeds-procedural --title "LFG-Nav eval: random scores at seeds 0 $(RANDOM_SEEDS), generated houses"
-	$(PY) -m shared.cli eval-report runs/eval/gibson \
-		$(foreach s,$(RANDOM_SEEDS),runs/eval/random-seeds/gibson-s$(s):random=random-s$(s)) \
-		--out runs/eval/report-random-seeds-gibson --title "LFG-Nav eval: random scores at seeds 0 $(RANDOM_SEEDS), Gibson houses"
+	$(call random_seeds_report,procedural,generated houses)
+	$(call random_seeds_report,gibson,Gibson houses)
 
 # episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with
 # processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)
