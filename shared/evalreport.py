@@ -250,9 +250,11 @@ def ranking_auc(truth: Sequence[float], score: Sequence[float]) -> float | None:
 
 def score_auc(rows: Sequence[dict], resamples: int = 1000, seed: int = 0) -> dict[str, Any]:
     """How well the planner's ranking of the scored clusters (w_pos pos - w_neg neg) agrees with the ground
-    truth, pooled over the episodes, with a percentile bootstrap over houses: clusters of one episode are not
-    independent, nor are episodes of one house (the same cluster gets the same scores in each). None where
-    no row carries a score audit (no scorer, or results older than the audit)."""
+    truth: pooled over the episodes (`score_auc`), and over pairs of clusters of the same episode only
+    (`score_auc_within`), the only pairs the planner ever compares, so that clusters of episodes with other
+    base rates or score scales do not mix. Percentile bootstrap over houses: clusters of one episode are not
+    independent, nor are episodes of one house (the same cluster gets the same scores in each). None where no
+    row carries a score audit (no scorer, or results older than the audit)."""
     by_house: dict[str, list[np.ndarray]] = {}
     for index, row in enumerate(rows):
         if row.get("score_audit"):
@@ -262,19 +264,46 @@ def score_auc(rows: Sequence[dict], resamples: int = 1000, seed: int = 0) -> dic
     clusters = sum(len(h) for h in houses)
     auc = _pooled_auc(houses)
     if auc is None:
-        return {"score_auc": None, "audited_clusters": clusters}
+        return {"score_auc": None, "score_auc_within": None, "audited_clusters": clusters}
+    # per house: the within-episode pairs ranked rightly (ties half), and all of them, over its episodes
+    within = np.array([np.sum([_within_pairs(a) for a in audits], axis=0) for audits in by_house.values()])
     rng = np.random.default_rng(seed)
-    draws = [_pooled_auc([houses[i] for i in rng.integers(0, len(houses), len(houses))]) for _ in range(resamples)]
-    draws = [d for d in draws if d is not None]
-    low, high = np.percentile(draws, [2.5, 97.5]) if draws else (auc, auc)
-    return {"score_auc": Interval(auc, float(low), float(high)).as_dict(), "audited_clusters": clusters}
+    picks = [rng.integers(0, len(houses), len(houses)) for _ in range(resamples)]
+    return {"score_auc": _bootstrapped(auc, [_pooled_auc([houses[i] for i in pick]) for pick in picks]),
+            "score_auc_within": _bootstrapped(_ratio(within.sum(axis=0)),
+                                              [_ratio(within[pick].sum(axis=0)) for pick in picks]),
+            "audited_clusters": clusters}
+
+
+def _bootstrapped(mean: float | None, draws: Sequence[float | None]) -> dict[str, float] | None:
+    if mean is None:
+        return None
+    kept = [d for d in draws if d is not None]
+    low, high = np.percentile(kept, [2.5, 97.5]) if kept else (mean, mean)
+    return Interval(mean, float(low), float(high)).as_dict()
 
 
 def _pooled_auc(audits: Sequence[np.ndarray]) -> float | None:
-    if not audits:
-        return None
-    pooled = np.concatenate(audits)
-    return ranking_auc(pooled[:, 0], _W_POS * pooled[:, 1] - _W_NEG * pooled[:, 2])
+    return _audit_auc(np.concatenate(audits)) if audits else None
+
+
+def _audit_auc(audit: np.ndarray) -> float | None:
+    return ranking_auc(audit[:, 0], _W_POS * audit[:, 1] - _W_NEG * audit[:, 2])
+
+
+def _within_pairs(audit: np.ndarray) -> tuple[float, float]:
+    """One episode's (relevant, irrelevant) pairs the ranking orders rightly (ties half), and all its pairs."""
+    auc = _audit_auc(audit)
+    if auc is None:
+        return 0.0, 0.0
+    relevant = int((audit[:, 0] > 0.5).sum())
+    pairs = float(relevant * (len(audit) - relevant))
+    return auc * pairs, pairs
+
+
+def _ratio(won_and_pairs: np.ndarray) -> float | None:
+    won, pairs = won_and_pairs
+    return float(won / pairs) if pairs else None
 
 
 def _episode_key(row: dict, index: int) -> tuple[str, str, int]:
@@ -427,10 +456,12 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Methods", ""]
         lines += _table(
             ["Method", "Episodes", "Success (%)", "SPL (%)", "Soft SPL (%)", "DTG (m)", "LLM req/ep", "tokens/ep",
-             "cached sets/ep", "turn-backs/ep", "score AUC", "Paper HM3D success / SPL", *delta_header],
+             "cached sets/ep", "turn-backs/ep", "score AUC", "within episodes", "Paper HM3D success / SPL",
+             *delta_header],
             [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]), _percent(s["soft_spl"]),
               _metres(s["dtg_m"]), f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}",
-              _cached(s), _turn_backs_text(s), _auc_text(s), _paper(m, "success", "spl"), *delta(m)]
+              _cached(s), _turn_backs_text(s), _auc_text(s), _auc_text(s, "score_auc_within"),
+              _paper(m, "success", "spl"), *delta(m)]
              for m in main_methods for s in [summary[m]]])
         lines.append("")
 
@@ -440,10 +471,10 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Ablations", ""]
         lines += _table(
             ["Method", "Episodes", "Success (%)", "SPL (%)", "LLM req/ep", "tokens/ep", "cached sets/ep",
-             "turn-backs/ep", "score AUC", "Paper HM3D success (%)", *delta_header],
+             "turn-backs/ep", "score AUC", "within episodes", "Paper HM3D success (%)", *delta_header],
             [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]),
               f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}", _cached(s),
-              _turn_backs_text(s), _auc_text(s), _paper(m, "success"), *delta(m)]
+              _turn_backs_text(s), _auc_text(s), _auc_text(s, "score_auc_within"), _paper(m, "success"), *delta(m)]
              for m in ablations for s in [summary[m]]])
         lines.append("")
 
@@ -456,10 +487,10 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
         lines += ["## Cluster threshold sweep", ""]
         lines += _table(
             ["Method", "Threshold (m)", "Episodes", "Success (%)", "SPL (%)", "Soft SPL (%)", "DTG (m)",
-             "LLM req/ep", "score AUC", *delta_header],
+             "LLM req/ep", "score AUC", "within episodes", *delta_header],
             [[m, _threshold_text(s.get("cluster_threshold_m")), str(s["episodes"]), _percent(s["success"]),
               _percent(s["spl"]), _percent(s["soft_spl"]), _metres(s["dtg_m"]),
-              f"{s['llm_requests_per_episode']:.1f}", _auc_text(s), *delta(m)]
+              f"{s['llm_requests_per_episode']:.1f}", _auc_text(s), _auc_text(s, "score_auc_within"), *delta(m)]
              for m in sweep for s in [summary[m]]])
         lines.append("")
 
@@ -469,7 +500,8 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
                "older results do not count them, and where only some episodes do, their number is in brackets). "
                "score AUC: the chance that the planner ranks a cluster in a goal's room or within 3 m of a goal "
                "(the oracle's truth) above one that is not, over every cluster scored (0.5: the scores know "
-               "nothing, 1: the oracle), with a bootstrap interval over houses."), ""]
+               "nothing, 1: the oracle), with a bootstrap interval over houses; within episodes: the same over pairs "
+               "of clusters of one episode only, the pairs the planner compares."), ""]
     if "hybrid" in summary or any(m.startswith("hybrid@") for m in summary):
         lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
                    "count from the first step and the LLM's replace them when they come, so its episodes depend "
@@ -544,8 +576,8 @@ def _turn_backs_text(s: dict) -> str:
     return f"{mean:.1f}" if counted == s["episodes"] else f"{mean:.1f} ({counted})"
 
 
-def _auc_text(s: dict) -> str:
-    auc = s.get("score_auc")
+def _auc_text(s: dict, key: str = "score_auc") -> str:
+    auc = s.get(key)
     return _MISSING if auc is None else f"{auc['mean']:.2f} [{auc['low']:.2f}, {auc['high']:.2f}]"
 
 

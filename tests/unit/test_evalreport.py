@@ -208,11 +208,32 @@ def test_score_auc_pools_the_audited_clusters_and_ranks_them_as_the_planner_does
     assert figures["audited_clusters"] == 4
     assert figures["score_auc"]["mean"] == pytest.approx(0.75)
     assert 0.0 <= figures["score_auc"]["low"] <= figures["score_auc"]["high"] <= 1.0
-    assert score_auc([make_row("fbe", "h", 0, True, score_audit=None)]) == {"score_auc": None, "audited_clusters": 0}
+    # within episode 0 (the only one with both kinds) the ranking gets 1 of its 2 pairs right
+    assert figures["score_auc_within"]["mean"] == pytest.approx(0.5)
+    assert score_auc([make_row("fbe", "h", 0, True, score_audit=None)]) == {
+        "score_auc": None, "score_auc_within": None, "audited_clusters": 0}
     summary = summarise(rows + [make_row("fbe", "h", 0, True, score_audit=None)])
     markdown = markdown_summary(summary, title="t")
     assert re.search(r"\| 0\.75 \[\d\.\d\d, \d\.\d\d\] \|", _line_of(markdown, "Methods", "lfg"))
     assert summary["fbe"]["score_auc"] is None
+
+
+def test_score_auc_within_episodes_ignores_pairs_the_planner_never_compares():
+    # each episode ranks its own clusters perfectly, but one scores everything high and the other low, so
+    # pooled pairs across the two episodes come out wrong: pooled 5 of 9 pairs right, within 4 of 4
+    rows = [make_row("lfg", "a", 0, True, score_audit=[[1, 0.9, 0.0], [0, 0.8, 0.0], [0, 0.85, 0.0]]),
+            make_row("lfg", "b", 0, True, score_audit=[[1, 0.2, 0.0], [1, 0.25, 0.0], [0, 0.1, 0.0]])]
+    figures = score_auc(rows)
+    assert figures["score_auc"]["mean"] == pytest.approx(5 / 9)
+    assert figures["score_auc_within"] == {"mean": 1.0, "low": 1.0, "high": 1.0}
+    markdown = markdown_summary(summarise(rows), title="t")
+    assert "| 0.56 [" in _line_of(markdown, "Methods", "lfg") and "| 1.00 [1.00, 1.00] |" in _line_of(
+        markdown, "Methods", "lfg")
+    # every pair weighs the same: 1 pair right in one episode and 4 wrong in another give 1/5, not the
+    # episodes' mean of 1/2
+    rows = [make_row("lfg", "a", 0, True, score_audit=[[1, 0.9, 0.0], [0, 0.1, 0.0]]),
+            make_row("lfg", "b", 0, True, score_audit=[[1, 0.1, 0.0], [1, 0.2, 0.0], [0, 0.5, 0.0], [0, 0.6, 0.0]])]
+    assert score_auc(rows)["score_auc_within"]["mean"] == pytest.approx(0.2)
 
 
 def test_score_auc_interval_comes_from_resampling_houses_and_is_repeatable():
@@ -230,6 +251,9 @@ def test_score_auc_interval_comes_from_resampling_houses_and_is_repeatable():
     # a house's episodes repeat its clusters and their scores: more of them must not narrow the interval
     repeated = rows + [dict(r, episode_id=f"{r['episode_id']}-again") for r in rows]
     assert score_auc(repeated)["score_auc"] == pytest.approx(auc)
+    within = first["score_auc_within"]
+    assert within["low"] < within["mean"] < within["high"]
+    assert score_auc(repeated)["score_auc_within"] == pytest.approx(within)
 
 
 def test_summarise_dtg_interval_is_not_clipped_to_one():
