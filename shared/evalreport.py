@@ -251,8 +251,8 @@ def ranking_auc(truth: Sequence[float], score: Sequence[float]) -> float | None:
 def score_auc(rows: Sequence[dict], resamples: int = 1000, seed: int = 0) -> dict[str, Any]:
     """How well the planner's ranking of the scored clusters (w_pos pos - w_neg neg) agrees with the ground
     truth: pooled over the episodes (`score_auc`), and over pairs of clusters of the same episode only
-    (`score_auc_within`), the only pairs the planner ever compares, so that clusters of episodes with other
-    base rates or score scales do not mix. Percentile bootstrap over houses: clusters of one episode are not
+    (`score_auc_within`), since the planner never compares clusters of different episodes, whose base rates
+    and score levels differ. Percentile bootstrap over houses: clusters of one episode are not
     independent, nor are episodes of one house (the same cluster gets the same scores in each). None where no
     row carries a score audit (no scorer, or results older than the audit)."""
     by_house: dict[str, list[np.ndarray]] = {}
@@ -501,7 +501,7 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
                "score AUC: the chance that the planner ranks a cluster in a goal's room or within 3 m of a goal "
                "(the oracle's truth) above one that is not, over every cluster scored (0.5: the scores know "
                "nothing, 1: the oracle), with a bootstrap interval over houses; within episodes: the same over pairs "
-               "of clusters of one episode only, the pairs the planner compares."), ""]
+               "of clusters of one episode only (the planner never compares clusters of different episodes)."), ""]
     if "hybrid" in summary or any(m.startswith("hybrid@") for m in summary):
         lines += [("hybrid runs as on the robot: steps never wait for the LLM. The planner's embedding scores "
                    "count from the first step and the LLM's replace them when they come, so its episodes depend "
