@@ -588,44 +588,99 @@ def _threshold_text(threshold: float | None) -> str:
 # ------------------------------------------------------------------------------------------------ plot
 
 
-def plot_summary(summary: dict[str, dict], out_png: Path, *, title: str = "") -> Path:
-    """Success and SPL per method, side by side, so a glance shows both the gain and its uncertainty."""
-    if not summary:
-        raise EvalReportError("empty", "no methods to plot")
-    methods = list(summary)
-    positions = np.arange(len(methods))
-    fig, axes = plt.subplots(1, 2, figsize=(max(8.0, 1.1 * len(methods) * 2 + 2), 4.5))
-    for ax, metric, label in ((axes[0], "success", "Success (%)"), (axes[1], "spl", "SPL (%)")):
-        means = np.array([100 * summary[m][metric]["mean"] for m in methods])
-        lows = np.array([100 * summary[m][metric]["low"] for m in methods])
-        highs = np.array([100 * summary[m][metric]["high"] for m in methods])
-        errors = np.vstack([np.clip(means - lows, 0, None), np.clip(highs - means, 0, None)])
-        ax.bar(positions, means, yerr=errors, capsize=4, color="tab:blue", alpha=0.75, label="ours (95% CI)")
-        for x, mean, high in zip(positions, means, highs):
-            ax.text(x, high + 1.5, f"{mean:.1f}", ha="center", va="bottom", fontsize=8)
-        paper = [(x, PAPER_HM3D[m][metric]) for x, m in zip(positions, methods)
-                 if metric in PAPER_HM3D.get(m, {})]
-        if paper:
-            xs, ys = zip(*paper)
-            ax.scatter(xs, ys, marker="D", s=28, color="tab:red", zorder=3, label="paper (HM3D)")
-        ax.set_xticks(positions, methods, rotation=30 if len(methods) > 4 else 0, ha="right" if len(methods) > 4
-                      else "center")
-        ax.set_ylabel(label)
-        ax.set_ylim(0, min(110.0, max(float(highs.max()) + 10.0, 20.0)))
-    legend: dict[str, Any] = {}
-    for ax in axes:
-        handles, labels = ax.get_legend_handles_labels()
-        legend.update(zip(labels, handles))
-    # below the panels, so it never hides a bar or its value
-    fig.legend(list(legend.values()), list(legend), loc="lower center", ncol=len(legend), fontsize=8, frameon=False)
+def _method_panels(count: int, title: str) -> tuple[Any, Any]:
+    """Two panels side by side with one row per method, top to bottom in the report's order: horizontal bars
+    keep every label readable, and the figure grows in height, not width, as methods are added."""
+    fig, axes = plt.subplots(1, 2, sharey=True, figsize=(11.0, 1.6 + 0.38 * count))
+    axes[0].set_yticks(np.arange(count))
+    axes[0].invert_yaxis()
     if title:
         fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig, axes
+
+
+def _method_labels(summary: dict[str, dict], methods: Sequence[str]) -> list[str]:
+    """Method names, with the episode count of those that have fewer than the most: a partial sweep is
+    visible as one."""
+    counts = {m: summary[m]["episodes"] for m in methods if m in summary}
+    most = max(counts.values(), default=0)
+    return [f"{m} ({counts[m]} ep.)" if counts.get(m, most) < most else m for m in methods]
+
+
+def _save(fig: Any, out_png: Path, legend: dict[str, Any]) -> Path:
+    if legend:  # below the panels, so it never hides a bar or its value
+        fig.legend(list(legend.values()), list(legend), loc="lower center", ncol=len(legend), fontsize=8,
+                   frameon=False)
+    fig.tight_layout(rect=(0, 0.05 if legend else 0, 1, 1))
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_png, dpi=120)
     plt.close(fig)
     return out_png
+
+
+def _legend_of(axes: Any) -> dict[str, Any]:
+    legend: dict[str, Any] = {}
+    for ax in axes:
+        handles, labels = ax.get_legend_handles_labels()
+        legend.update(zip(labels, handles))
+    return legend
+
+
+def plot_summary(summary: dict[str, dict], out_png: Path, *, title: str = "") -> Path:
+    """Success and SPL per method, side by side, so a glance shows both the gain and its uncertainty."""
+    if not summary:
+        raise EvalReportError("empty", "no methods to plot")
+    methods = list(summary)
+    rows = np.arange(len(methods))
+    fig, axes = _method_panels(len(methods), title)
+    axes[0].set_yticklabels(_method_labels(summary, methods))
+    for ax, metric, label in ((axes[0], "success", "Success (%)"), (axes[1], "spl", "SPL (%)")):
+        means = np.array([100 * summary[m][metric]["mean"] for m in methods])
+        lows = np.array([100 * summary[m][metric]["low"] for m in methods])
+        highs = np.array([100 * summary[m][metric]["high"] for m in methods])
+        errors = np.vstack([np.clip(means - lows, 0, None), np.clip(highs - means, 0, None)])
+        ax.barh(rows, means, xerr=errors, capsize=3, color="tab:blue", alpha=0.75, label="ours (95% CI)")
+        for y, mean, high in zip(rows, means, highs):
+            ax.text(high + 1.0, y, f"{mean:.1f}", ha="left", va="center", fontsize=8)
+        paper = [(y, PAPER_HM3D[m][metric]) for y, m in zip(rows, methods) if metric in PAPER_HM3D.get(m, {})]
+        if paper:
+            ys, xs = zip(*paper)
+            ax.scatter(xs, ys, marker="D", s=28, color="tab:red", zorder=3, label="paper (HM3D)")
+        ax.set_xlabel(label)
+        ax.set_xlim(0, min(115.0, max(float(highs.max()) + 12.0, 20.0)))
+        ax.grid(axis="x", alpha=0.3)
+    return _save(fig, out_png, _legend_of(axes))
+
+
+_PAIRED_STYLE = {"gain": ("tab:green", "gain beyond its interval"), "loss": ("tab:red", "loss beyond its interval"),
+                 "neither": ("tab:gray", "interval includes 0")}
+
+
+def plot_paired(summary: dict[str, dict], paired: dict[str, Interval], paired_spl: dict[str, Interval],
+                out_png: Path, *, title: str = "") -> Path:
+    """The paired differences against FBE with their intervals, the figures that answer the benchmark's
+    question: a method helps only where its whole interval lies right of the zero line."""
+    methods = [m for m in paired if m in paired_spl]
+    if not methods:
+        raise EvalReportError("empty", "no paired differences against FBE to plot")
+    rows = np.arange(len(methods))
+    fig, axes = _method_panels(len(methods), title)
+    axes[0].set_yticklabels(_method_labels(summary, methods))
+    for ax, table, axis_label in ((axes[0], paired, "Δ success vs FBE (points)"),
+                                  (axes[1], paired_spl, "Δ SPL vs FBE (points)")):
+        for y, method in zip(rows, methods):
+            interval = table[method]
+            kind = ("gain" if interval.low > 0 else "loss" if interval.high < 0 else "neither")
+            colour, legend_label = _PAIRED_STYLE[kind]
+            ax.errorbar(100 * interval.mean, y, xerr=[[100 * (interval.mean - interval.low)],
+                                                      [100 * (interval.high - interval.mean)]],
+                        fmt="o", capsize=3, color=colour, mfc="white" if kind == "neither" else colour, label=legend_label)
+        ax.axvline(0.0, color="black", linewidth=0.8)
+        ax.set_xlabel(axis_label)
+        ax.grid(axis="x", alpha=0.3)
+    return _save(fig, out_png, _legend_of(axes))
+
 
 
 # ------------------------------------------------------------------------------------ episode by episode
@@ -751,6 +806,8 @@ def write_report_rows(rows: Sequence[dict], out_dir: Path, *, title: str) -> dic
                                 paired_spl=paired_spl if has_fbe else None)
     (out_dir / "summary.md").write_text(markdown, encoding="utf-8")
     plot_summary(summary, out_dir / "summary.png", title=title)
+    if has_fbe and paired:
+        plot_paired(summary, paired, paired_spl, out_dir / "paired.png", title=f"{title}: paired differences against FBE")
     return report
 
 

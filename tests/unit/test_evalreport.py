@@ -25,13 +25,16 @@ from shared.evalreport import (
     outcome_spread,
     paired_differences,
     paired_proportion_difference,
+    plot_paired,
     plot_summary,
     ranking_auc,
     score_auc,
     summarise,
     worlds_table,
     write_report,
+    write_report_rows,
 )
+from shared.evalreport import _method_labels
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -504,6 +507,45 @@ def test_plot_summary_refuses_an_empty_summary(tmp_path):
         plot_summary({}, tmp_path / "x.png")
 
 
+def _png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the PNG's IHDR chunk."""
+    header = path.read_bytes()[:24]
+    assert header[:8] == PNG_MAGIC
+    return int.from_bytes(header[16:20], "big"), int.from_bytes(header[20:24], "big")
+
+
+def test_plots_grow_in_height_not_width_as_methods_are_added(tmp_path):
+    rows = _mixed_rows()
+    few = summarise([r for r in rows if r["method"] in ("fbe", "lfg")])
+    many = summarise(rows)
+    few_size = _png_size(plot_summary(few, tmp_path / "few.png"))
+    many_size = _png_size(plot_summary(many, tmp_path / "many.png"))
+    assert many_size[0] == few_size[0]
+    assert many_size[1] > few_size[1]
+
+
+def test_plot_paired_draws_the_differences_and_refuses_none(tmp_path):
+    rows = _mixed_rows()
+    summary = summarise(rows)
+    paired = paired_differences(rows, metric="success")
+    paired_spl = paired_differences(rows, metric="spl")
+    out = plot_paired(summary, paired, paired_spl, tmp_path / "paired.png", title="run")
+    width, height = _png_size(out)
+    assert width > 1000 and height > 300
+    with pytest.raises(EvalReportError):
+        plot_paired(summary, {}, {}, tmp_path / "none.png")
+
+
+def test_plot_labels_mark_methods_with_fewer_episodes():
+    rows = _mixed_rows()
+    short = [r for r in rows if r["method"] == "lfg@2m"][7:]
+    summary = summarise([r for r in rows if r not in short])
+    labels = _method_labels(summary, list(summary))
+    assert "lfg@2m (7 ep.)" in labels
+    assert "fbe" in labels and "lfg" in labels  # full methods keep their bare names
+    assert _method_labels(summarise(rows), ["fbe", "lfg"]) == ["fbe", "lfg"]
+
+
 def test_write_report_writes_files_that_round_trip(tmp_path):
     results = tmp_path / "out" / "results.jsonl"
     results.parent.mkdir()
@@ -512,7 +554,7 @@ def test_write_report_writes_files_that_round_trip(tmp_path):
     report_dir = tmp_path / "report"
     report = write_report(results, report_dir, title="Round trip")
 
-    for name in ("summary.json", "summary.md", "summary.png"):
+    for name in ("summary.json", "summary.md", "summary.png", "paired.png"):
         assert (report_dir / name).stat().st_size > 0
     assert json.loads((report_dir / "summary.json").read_text()) == report
     assert report["episodes"] == len(rows)
@@ -525,6 +567,13 @@ def test_write_report_writes_files_that_round_trip(tmp_path):
     assert _line_of(markdown, "Methods", "lfg").rstrip(" |").endswith("+25.0 [{:.1f}, {:.1f}]*".format(
         100 * report["paired_spl_vs_fbe"]["lfg"]["low"], 100 * report["paired_spl_vs_fbe"]["lfg"]["high"]))
     assert (report_dir / "summary.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_write_report_without_fbe_draws_no_paired_plot(tmp_path):
+    rows = [r for r in _mixed_rows() if r["method"] != "fbe"]
+    report = write_report_rows(rows, tmp_path, title="No baseline")
+    assert report["paired_vs_fbe"] == {}
+    assert (tmp_path / "summary.png").exists() and not (tmp_path / "paired.png").exists()
 
 
 def test_write_report_refuses_empty_results(tmp_path):
