@@ -267,7 +267,7 @@ def _cmd_eval_pairs(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_table(args: argparse.Namespace) -> int:
-    from shared.evalreport import EvalReportError, embed_table, merge_results, worlds_table
+    from shared.evalreport import EvalReportError, embed_table, merge_results, plot_worlds, worlds_table
 
     worlds: dict[str, list[dict]] = {}
     for spec in args.worlds:
@@ -282,6 +282,11 @@ def _cmd_eval_table(args: argparse.Namespace) -> int:
         except EvalReportError as exc:
             raise SystemExit(f"lfg eval-table: {exc}") from None
     table = worlds_table(worlds)
+    if args.plot:
+        try:
+            plot_worlds(worlds, Path(args.plot), title="Paired differences against FBE, 95% intervals")
+        except EvalReportError as exc:
+            raise SystemExit(f"lfg eval-table: {exc}") from None
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(table, encoding="utf-8")
@@ -409,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="also write the table to this file")
     p.add_argument("--into", metavar="MARKDOWN",
                    help="also put it between the record-table markers of this file (the README)")
+    p.add_argument("--plot", metavar="PNG", help="also draw the paired Δ success and Δ SPL against FBE per world")
     p.set_defaults(fn=_cmd_eval_table)
 
     p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")

@@ -19,6 +19,7 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
+import matplotlib.lines
 import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
@@ -521,14 +522,19 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
     return "\n".join(lines)
 
 
+def _record_order(methods: Any) -> list[str]:
+    """The record's method order: the paper's table 1, then its ablations, each with its threshold sweep."""
+    order = [*TABLE1_METHODS, *ABLATION_METHODS]
+    return sorted(dict.fromkeys(methods),
+                  key=lambda m: (order.index(m.split("@")[0]) if m.split("@")[0] in order else len(order), m))
+
+
 def worlds_table(worlds: dict[str, Sequence[dict]]) -> str:
     """One line per method over several worlds (the README's results table): success with its interval,
     SPL, the paired Δ against FBE with their intervals (* where 0 is outside) and the score AUC, per world."""
     per_world = {name: (summarise(rows), paired_differences(rows, metric="success"),
                         paired_differences(rows, metric="spl")) for name, rows in worlds.items()}
-    methods = list(dict.fromkeys(m for summary, _, _ in per_world.values() for m in summary))
-    order = [*TABLE1_METHODS, *ABLATION_METHODS]
-    methods.sort(key=lambda m: (order.index(m.split("@")[0]) if m.split("@")[0] in order else len(order), m))
+    methods = _record_order(m for summary, _, _ in per_world.values() for m in summary)
     header = ["method", "episodes"]
     for name in worlds:
         header += [f"{name}: success", "SPL", "Δ success", "Δ SPL", "score AUC"]
@@ -588,10 +594,11 @@ def _threshold_text(threshold: float | None) -> str:
 # ------------------------------------------------------------------------------------------------ plot
 
 
-def _method_panels(count: int, title: str) -> tuple[Any, Any]:
-    """Two panels side by side with one row per method, top to bottom in the report's order: horizontal bars
+def _method_panels(count: int, title: str, panels: int = 2) -> tuple[Any, Any]:
+    """Panels side by side with one row per method, top to bottom in the report's order: horizontal bars
     keep every label readable, and the figure grows in height, not width, as methods are added."""
-    fig, axes = plt.subplots(1, 2, sharey=True, figsize=(11.0, 1.6 + 0.38 * count))
+    fig, axes = plt.subplots(1, panels, sharey=True, figsize=(5.5 * panels, 1.6 + 0.38 * count), squeeze=False)
+    axes = axes[0]
     axes[0].set_yticks(np.arange(count))
     axes[0].invert_yaxis()
     if title:
@@ -599,12 +606,11 @@ def _method_panels(count: int, title: str) -> tuple[Any, Any]:
     return fig, axes
 
 
-def _method_labels(summary: dict[str, dict], methods: Sequence[str]) -> list[str]:
-    """Method names, with the episode count of those that have fewer than the most: a partial sweep is
-    visible as one."""
-    counts = {m: summary[m]["episodes"] for m in methods if m in summary}
-    most = max(counts.values(), default=0)
-    return [f"{m} ({counts[m]} ep.)" if counts.get(m, most) < most else m for m in methods]
+def _method_labels(methods: Sequence[str], counts: Sequence[Sequence[int]]) -> list[str]:
+    """Method names, with the episode counts (one per world) of those that have fewer than the most in
+    some world: a partial sweep is visible as one."""
+    most = max((max(c) for c in counts), default=0)
+    return [m if min(c) == most else f"{m} ({' + '.join(map(str, c))} ep.)" for m, c in zip(methods, counts)]
 
 
 def _save(fig: Any, out_png: Path, legend: dict[str, Any]) -> Path:
@@ -634,7 +640,7 @@ def plot_summary(summary: dict[str, dict], out_png: Path, *, title: str = "") ->
     methods = list(summary)
     rows = np.arange(len(methods))
     fig, axes = _method_panels(len(methods), title)
-    axes[0].set_yticklabels(_method_labels(summary, methods))
+    axes[0].set_yticklabels(_method_labels(methods, [[summary[m]["episodes"]] for m in methods]))
     for ax, metric, label in ((axes[0], "success", "Success (%)"), (axes[1], "spl", "SPL (%)")):
         means = np.array([100 * summary[m][metric]["mean"] for m in methods])
         lows = np.array([100 * summary[m][metric]["low"] for m in methods])
@@ -655,6 +661,7 @@ def plot_summary(summary: dict[str, dict], out_png: Path, *, title: str = "") ->
 
 _PAIRED_STYLE = {"gain": ("tab:green", "gain beyond its interval"), "loss": ("tab:red", "loss beyond its interval"),
                  "neither": ("tab:gray", "interval includes 0")}
+_WORLD_MARKERS = ("o", "s", "^", "D")
 
 
 def plot_paired(summary: dict[str, dict], paired: dict[str, Interval], paired_spl: dict[str, Interval],
@@ -662,25 +669,58 @@ def plot_paired(summary: dict[str, dict], paired: dict[str, Interval], paired_sp
     """The paired differences against FBE with their intervals, the figures that answer the benchmark's
     question: a method helps only where its whole interval lies right of the zero line."""
     methods = [m for m in paired if m in paired_spl]
+    return _plot_paired_worlds({"": (summary, paired, paired_spl)}, methods, out_png, title)
+
+
+def plot_worlds(worlds: dict[str, Sequence[dict]], out_png: Path, *, title: str = "") -> Path:
+    """The record table's paired Δ success and Δ SPL against FBE, one marker shape per world: the README's
+    answer to whether a scorer helps, at a glance."""
+    per_world = {name: (summarise(rows), paired_differences(rows, metric="success"),
+                        paired_differences(rows, metric="spl")) for name, rows in worlds.items()}
+    methods = _record_order(m for _, paired, _ in per_world.values() for m in paired)
+    return _plot_paired_worlds(per_world, methods, out_png, title)
+
+
+def _plot_paired_worlds(per_world: dict[str, tuple[dict[str, dict], dict[str, Interval], dict[str, Interval]]],
+                        methods: Sequence[str], out_png: Path, title: str) -> Path:
     if not methods:
         raise EvalReportError("empty", "no paired differences against FBE to plot")
-    rows = np.arange(len(methods))
+    if len(per_world) > len(_WORLD_MARKERS):
+        raise EvalReportError("too_many_worlds", f"at most {len(_WORLD_MARKERS)} worlds fit one plot")
     fig, axes = _method_panels(len(methods), title)
-    axes[0].set_yticklabels(_method_labels(summary, methods))
-    for ax, table, axis_label in ((axes[0], paired, "Δ success vs FBE (points)"),
-                                  (axes[1], paired_spl, "Δ SPL vs FBE (points)")):
-        for y, method in zip(rows, methods):
-            interval = table[method]
-            kind = ("gain" if interval.low > 0 else "loss" if interval.high < 0 else "neither")
-            colour, legend_label = _PAIRED_STYLE[kind]
-            ax.errorbar(100 * interval.mean, y, xerr=[[100 * (interval.mean - interval.low)],
-                                                      [100 * (interval.high - interval.mean)]],
-                        fmt="o", capsize=3, color=colour, mfc="white" if kind == "neither" else colour, label=legend_label)
+    counts = [[summary[m]["episodes"] if m in summary else 0 for summary, _, _ in per_world.values()]
+              for m in methods]
+    axes[0].set_yticklabels(_method_labels(methods, counts))
+    spread = 0.36 if len(per_world) > 1 else 0.0  # the worlds' markers side by side within a method's row
+    offsets = np.linspace(-spread / 2, spread / 2, len(per_world))
+    for (_, paired, paired_spl), offset, marker in zip(per_world.values(), offsets, _WORLD_MARKERS):
+        for ax, table in ((axes[0], paired), (axes[1], paired_spl)):
+            _draw_paired(ax, table, methods, offset, marker)
+    for ax, metric in zip(axes, ("success", "SPL")):
         ax.axvline(0.0, color="black", linewidth=0.8)
-        ax.set_xlabel(axis_label)
+        ax.set_xlabel(f"Δ {metric} vs FBE (points)")
         ax.grid(axis="x", alpha=0.3)
-    return _save(fig, out_png, _legend_of(axes))
+    legend = {label: matplotlib.lines.Line2D([], [], color=colour, marker="o", linestyle="",
+                                             mfc="white" if kind == "neither" else colour)
+              for kind, (colour, label) in _PAIRED_STYLE.items()}
+    if len(per_world) > 1:
+        legend.update({name: matplotlib.lines.Line2D([], [], color="black", marker=marker, linestyle="", mfc="white")
+                       for name, marker in zip(per_world, _WORLD_MARKERS)})
+    return _save(fig, out_png, legend)
 
+
+def _draw_paired(ax: Any, table: dict[str, Interval], methods: Sequence[str], offset: float, marker: str) -> None:
+    """One marker and interval per method in `table` (row i for methods[i]), filled and coloured where the
+    interval excludes 0."""
+    for y, method in enumerate(methods):
+        interval = table.get(method)
+        if interval is None:
+            continue
+        kind = "gain" if interval.low > 0 else "loss" if interval.high < 0 else "neither"
+        colour = _PAIRED_STYLE[kind][0]
+        ax.errorbar(100 * interval.mean, y + offset, xerr=[[100 * (interval.mean - interval.low)],
+                                                           [100 * (interval.high - interval.mean)]],
+                    fmt=marker, markersize=5, capsize=2, color=colour, mfc="white" if kind == "neither" else colour)
 
 
 # ------------------------------------------------------------------------------------ episode by episode

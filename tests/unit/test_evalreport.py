@@ -27,6 +27,7 @@ from shared.evalreport import (
     paired_proportion_difference,
     plot_paired,
     plot_summary,
+    plot_worlds,
     ranking_auc,
     score_auc,
     summarise,
@@ -537,13 +538,20 @@ def test_plot_paired_draws_the_differences_and_refuses_none(tmp_path):
 
 
 def test_plot_labels_mark_methods_with_fewer_episodes():
+    assert _method_labels(["fbe", "lfg@6m"], [[100, 100], [67, 100]]) == ["fbe", "lfg@6m (67 + 100 ep.)"]
+    assert _method_labels(["fbe", "lfg"], [[10], [10]]) == ["fbe", "lfg"]  # full methods keep bare names
+
+
+def test_plot_worlds_shares_its_rows_among_worlds_and_refuses_what_it_cannot_draw(tmp_path):
     rows = _mixed_rows()
-    short = [r for r in rows if r["method"] == "lfg@2m"][7:]
-    summary = summarise([r for r in rows if r not in short])
-    labels = _method_labels(summary, list(summary))
-    assert "lfg@2m (7 ep.)" in labels
-    assert "fbe" in labels and "lfg" in labels  # full methods keep their bare names
-    assert _method_labels(summarise(rows), ["fbe", "lfg"]) == ["fbe", "lfg"]
+    gibson = [dict(r, world="gibson") for r in rows if r["method"] in ("fbe", "lfg")]
+    one = _png_size(plot_worlds({"generated": rows}, tmp_path / "one.png"))
+    two = _png_size(plot_worlds({"generated": rows, "Gibson": gibson}, tmp_path / "two.png"))
+    assert two == one  # a world adds markers to the methods' rows, not panels or rows
+    with pytest.raises(EvalReportError, match="no paired"):
+        plot_worlds({"generated": [r for r in rows if r["method"] == "fbe"]}, tmp_path / "none.png")
+    with pytest.raises(EvalReportError, match="worlds fit"):
+        plot_worlds({f"w{i}": rows for i in range(5)}, tmp_path / "five.png")
 
 
 def test_write_report_writes_files_that_round_trip(tmp_path):
@@ -673,12 +681,14 @@ def test_eval_table_command_merges_each_worlds_folders_and_leaves_out_an_empty_w
         write_jsonl(tmp_path / name / "results.jsonl",
                     [json.dumps(make_row(method, "h", i, i < 3)) for i in range(4)])
     out = tmp_path / "table.md"
-    done = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", "--out", str(out),
+    plot = tmp_path / "plots" / "record.png"
+    done = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", "--out", str(out), "--plot", str(plot),
                            f"Gibson={tmp_path / 'base'},{tmp_path / 'llm'}", "generated="],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "no results for generated" in done.stderr
     assert out.read_text() == done.stdout
+    assert _png_size(plot)[0] > 1000
     lines = done.stdout.splitlines()
     assert lines[0].startswith("| method | episodes | Gibson: success |") and "generated" not in lines[0]
     assert [line.split(" | ")[:2] for line in lines[2:]] == [["| fbe", "4"], ["| lfg", "4"]]
