@@ -594,11 +594,10 @@ def _threshold_text(threshold: float | None) -> str:
 # ------------------------------------------------------------------------------------------------ plot
 
 
-def _method_panels(count: int, title: str, panels: int = 2) -> tuple[Any, Any]:
-    """Panels side by side with one row per method, top to bottom in the report's order: horizontal bars
+def _method_panels(count: int, title: str) -> tuple[Any, Any]:
+    """Two panels side by side with one row per method, top to bottom in the report's order: horizontal bars
     keep every label readable, and the figure grows in height, not width, as methods are added."""
-    fig, axes = plt.subplots(1, panels, sharey=True, figsize=(5.5 * panels, 1.6 + 0.38 * count), squeeze=False)
-    axes = axes[0]
+    fig, axes = plt.subplots(1, 2, sharey=True, figsize=(11.0, 1.6 + 0.38 * count))
     axes[0].set_yticks(np.arange(count))
     axes[0].invert_yaxis()
     if title:
