@@ -6,13 +6,16 @@ import itertools
 import queue
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from shared.keys import EPISODE_CONTROL, LLM_USAGE, Stream, key_expr
 from shared.messages import (DecodeError, EpisodeRequest, EpisodeResult, EpisodeStarted, EpisodeStatus, Frontiers,
                              LlmUsage, LlmUsageQuery, MapGrid, Subgoal, decode, encode)
+
+if TYPE_CHECKING:
+    import numpy as np
 
 _seq = itertools.count(1)
 
@@ -73,7 +76,7 @@ class EpisodeRecorder:
         for sub in self._subs:
             sub.undeclare()
 
-    def draw(self, out_png: Path, title: str = "") -> Path | None:
+    def draw(self, out_png: Path, title: str = "", goal_xy: np.ndarray | None = None) -> Path | None:
         from shared.plots import draw_episode_map
 
         if self.last_grid is None:
@@ -85,7 +88,8 @@ class EpisodeRecorder:
                 subgoals.append(decode(payload, Subgoal))
             except DecodeError:
                 continue
-        return draw_episode_map(decode(self.last_grid, MapGrid), frontiers, subgoals, self.poses, out_png, title)
+        return draw_episode_map(decode(self.last_grid, MapGrid), frontiers, subgoals, self.poses, out_png, title,
+                                goal_xy=goal_xy)
 
 
 def _latest_status(statuses: list[bytes], episode_id: str) -> EpisodeStatus | None:

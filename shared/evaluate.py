@@ -235,12 +235,15 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                                                 world=job.world, seed=job.seed, house=job.house,
                                                 episode_index=job.episode_index, max_steps=max_steps)
                 if recorder is not None:
+                    from shared.oracle import goal_points
+
                     time.sleep(0.2)  # the last map message may trail the result
                     recorder.close()
                     name = re.sub(r"[^A-Za-z0-9_.-]", "_", f"{m.label}-{result.house}-{job.episode_index}-s{job.seed}")
                     recorder.draw(out_dir / "trajectories" / f"{name}.png",
                                   title=f"{m.label} {result.house} goal={result.goal_category} "
-                                        f"success={result.success} spl={result.spl:.2f}")
+                                        f"success={result.success} spl={result.spl:.2f}",
+                                  goal_xy=goal_points(_world_of(job, houses_dir), result.goal_category, camera))
                 audited = (audit.take(_world_of(job, houses_dir), result.episode_id, result.goal_category)
                            if audit is not None else None)
                 row = {"method": m.label, "job": job.key, "world": job.world, "house": result.house,

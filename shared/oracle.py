@@ -28,6 +28,13 @@ from shared.messages import Clusters, ClusterScore, DecodeError, Scores, decode,
 ORACLE_RADIUS_M = 3.0
 
 
+def goal_points(world: World, goal: str, camera: CameraModel | None = None) -> np.ndarray:
+    """World coordinates [N, 2] of the cells of the goal instances that count (with the camera: those it can
+    see), for drawing an episode's goals over the robot's map."""
+    rows, cols = np.nonzero(goal_mask(world, goal, camera))
+    return np.column_stack(world.grid.cell_to_world(rows, cols)) if rows.size else np.zeros((0, 2))
+
+
 def oracle_scores(world: World, goal: str, centers_xy: np.ndarray, radius_m: float = ORACLE_RADIUS_M,
                   camera: CameraModel | None = None) -> np.ndarray:
     """pos per cluster centre [C]: 1 where the centre shares a room with, or lies near, a goal instance

@@ -17,8 +17,10 @@ _OCCUPANCY_COLOURS = ListedColormap(["#d9d9d9", "#ffffff", "#303030"])  # unknow
 
 
 def draw_episode_map(grid: MapGrid, frontiers: Frontiers | None, subgoals: list[Subgoal],
-                     trajectory_xy: list[tuple[float, float]], out_png: Path, title: str = "") -> Path:
-    """The robot's final map (robot-side knowledge only, no ground truth) with its path drawn on it."""
+                     trajectory_xy: list[tuple[float, float]], out_png: Path, title: str = "",
+                     goal_xy: np.ndarray | None = None) -> Path:
+    """The robot's final map (robot-side knowledge only) with its path drawn on it; `goal_xy`, from the
+    world's ground truth where the caller has it (the benchmark), shows where the goals were."""
     spec = grid.grid.to_spec()
     window = grid.occupancy
     x0 = spec.origin_x_m + grid.window_col * spec.cell_m
@@ -34,6 +36,8 @@ def draw_episode_map(grid: MapGrid, frontiers: Frontiers | None, subgoals: list[
     targets = np.array([(s.target_x_m, s.target_y_m) for s in subgoals if s.target_x_m is not None])
     if len(targets):
         ax.scatter(targets[:, 0], targets[:, 1], s=8, color="tab:purple", alpha=0.4, label="subgoals")
+    if goal_xy is not None and len(goal_xy):
+        ax.scatter(goal_xy[:, 0], goal_xy[:, 1], s=3, marker="s", color="gold", label="goal (truth)")
     if trajectory_xy:
         path = np.asarray(trajectory_xy)
         ax.plot(path[:, 0], path[:, 1], color="tab:blue", linewidth=1.5, label="trajectory")

@@ -14,7 +14,7 @@ from shared.bus import open_router, open_session
 from shared.geometry import CameraModel
 from shared.keys import Stream, key_expr
 from shared.messages import ClusterInfo, Clusters, ClusterScore, Scores, encode
-from shared.oracle import ScoreAudit, oracle_scores
+from shared.oracle import ScoreAudit, goal_points, oracle_scores
 from shared.stack import free_port
 
 
@@ -39,6 +39,17 @@ def test_oracle_without_rooms_uses_distance_and_a_missing_goal_scores_nothing():
     near = np.array([[goal.center[0] + 0.5, goal.center[1]]])
     assert oracle_scores(world, goal.category, near, radius_m=1.0).tolist() == [1.0]
     assert oracle_scores(world, "no such thing", near).tolist() == [0.0]
+
+
+def test_goal_points_lie_on_the_goal_instances_and_none_for_a_missing_category():
+    house = generate_house(5)
+    world = world_from_house(house)
+    goal = house.objects[0]
+    points = goal_points(world, goal.category)
+    assert points.shape[1] == 2 and len(points) == int(world.category_mask(goal.category).sum())
+    rows, cols = world.grid.world_to_cell(points[:, 0], points[:, 1])
+    assert world.category_mask(goal.category)[rows, cols].all()
+    assert goal_points(world, "no such thing").shape == (0, 2)
 
 
 def test_oracle_with_the_camera_ignores_a_goal_no_robot_can_see():
