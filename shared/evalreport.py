@@ -11,7 +11,7 @@ import json
 import logging
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -522,7 +522,7 @@ def markdown_summary(summary: dict[str, dict], *, title: str, paired: dict[str, 
     return "\n".join(lines)
 
 
-def _record_order(methods: Any) -> list[str]:
+def _record_order(methods: Iterable[str]) -> list[str]:
     """The record's method order: the paper's table 1, then its ablations, each with its threshold sweep."""
     order = [*TABLE1_METHODS, *ABLATION_METHODS]
     return sorted(dict.fromkeys(methods),

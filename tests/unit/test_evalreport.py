@@ -515,6 +515,13 @@ def _png_size(path: Path) -> tuple[int, int]:
     return int.from_bytes(header[16:20], "big"), int.from_bytes(header[20:24], "big")
 
 
+def _green_pixels(path: Path) -> int:
+    import cv2
+
+    image = cv2.imread(str(path))  # BGR; matplotlib's tab:green is (44, 160, 44) in RGB
+    return int(np.all(np.abs(image.astype(int) - (44, 160, 44)) <= 10, axis=2).sum())
+
+
 def test_plots_grow_in_height_not_width_as_methods_are_added(tmp_path):
     rows = _mixed_rows()
     few = summarise([r for r in rows if r["method"] in ("fbe", "lfg")])
@@ -530,9 +537,15 @@ def test_plot_paired_draws_the_differences_and_refuses_none(tmp_path):
     summary = summarise(rows)
     paired = paired_differences(rows, metric="success")
     paired_spl = paired_differences(rows, metric="spl")
+    assert paired_spl["lfg"].low > 0  # a gain beyond its interval, drawn green
     out = plot_paired(summary, paired, paired_spl, tmp_path / "paired.png", title="run")
     width, height = _png_size(out)
     assert width > 1000 and height > 300
+    even = [dict(r, success=r["method"] == "fbe" or r["success"], spl=0.5) for r in rows
+            if r["method"] in ("fbe", "lfg")]  # lfg as good as FBE: no interval excludes 0
+    even_out = plot_paired(summarise(even), paired_differences(even, metric="success"),
+                           paired_differences(even, metric="spl"), tmp_path / "even.png")
+    assert _green_pixels(out) > _green_pixels(even_out) + 100  # both have the legend's green marker
     with pytest.raises(EvalReportError):
         plot_paired(summary, {}, {}, tmp_path / "none.png")
 
