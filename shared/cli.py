@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from shared.config import METHODS, BusSettings, SimSettings, method, scores_wait_env
+from shared.config import METHODS, ORACLES, BusSettings, SimSettings, method, scores_wait_env
 from shared.logs import configure_logging
 
 log = logging.getLogger("lfg")
@@ -419,9 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")
     p.add_argument("--methods", default="fbe,lfg,oracle",
-                   help="comma separated: fbe, lfg, greedy, only-positive, no-cot, ask, random, logprobs, embedding, "
-                        "hybrid, lfg-rotated, oracle, oracle-positive; NAME@Xm runs it at cluster threshold X m "
-                        "(e.g. lfg@6m)")
+                   help=f"comma separated: {', '.join([*METHODS, *ORACLES])}; NAME@Xm runs it at cluster "
+                        "threshold X m (e.g. lfg@6m)")
     p.add_argument("--world", choices=["procedural", "gibson", "file"], default="procedural")
     p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
     p.add_argument("--episodes", type=int, default=20)

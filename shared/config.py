@@ -185,6 +185,10 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("hybrid", "lfg", "lfg", local_embedding=True),
 )}
 
+# eval-only methods: their scores come from the ground truth and are published by the benchmark itself
+ORACLE = "oracle"
+ORACLES = (ORACLE, "oracle-positive")
+
 
 def scores_wait_env(wait_s: float) -> dict[str, str]:
     """A lockstep scores wait, with a sim that neither resends a frame nor gives its episode up while the

@@ -24,15 +24,13 @@ from typing import Any, Iterator
 from tqdm import tqdm
 
 from shared.bus import open_session
-from shared.config import METHODS, SimSettings, method, scores_wait_env
+from shared.config import METHODS, ORACLE, ORACLES, SimSettings, method, scores_wait_env
 from shared.episode_client import EpisodeRecorder, run_episode
 from shared.geometry import CameraModel
 from shared.stack import REPO_ROOT, ROBOT_SERVICES, Stack, services_for
 
 log = logging.getLogger(__name__)
 
-ORACLE = "oracle"
-ORACLES = (ORACLE, "oracle-positive")  # scores from the ground truth, published by the benchmark itself
 _THRESHOLD = re.compile(r"^(?P<name>[a-z-]+)@(?P<metres>\d+(\.\d+)?)m$")
 
 

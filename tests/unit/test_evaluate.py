@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from shared.cli import build_parser
+from shared.config import METHODS, ORACLES
 from shared.evaluate import EvalError, episode_jobs, parse_methods
 
 
@@ -23,6 +25,15 @@ def test_methods_parse_with_thresholds_and_unknown_ones_are_refused():
         parse_methods("fbe,gpt5")
     with pytest.raises(EvalError, match="no methods"):
         parse_methods(" , ")
+
+
+def test_eval_help_names_every_method_it_accepts():
+    eval_parser = build_parser()._subparsers._group_actions[0].choices["eval"]
+    methods_help = next(a.help for a in eval_parser._actions if a.dest == "methods")
+    listed = methods_help.split(":", 1)[1].split(";", 1)[0]
+    names = [name.strip() for name in listed.split(",")]
+    assert names == [*METHODS, *ORACLES] and "greedy-random" in names
+    assert [m.name for m in parse_methods(",".join(names))] == names
 
 
 def test_episodes_are_spread_over_houses_in_a_stable_order(tmp_path):
