@@ -46,8 +46,11 @@ def _reachable(service: str) -> set[str]:
             continue
         seen_files.add(path)
         for module in _project_imports(path):
-            modules.add(module)
-            todo.append(_module_path(module))
+            parts = module.split(".")
+            for prefix in (".".join(parts[:n]) for n in range(1, len(parts) + 1)):  # packages load first
+                if (prefix_path := _module_path(prefix)) is not None:
+                    modules.add(prefix)
+                    todo.append(prefix_path)
     return modules
 
 
