@@ -22,7 +22,7 @@ def _module_path(module: str) -> Path | None:
 
 
 def _project_imports(path: Path) -> set[str]:
-    """Every project module a file imports, at its top or inside a function."""
+    """Every project name a file imports, at its top or inside a function (a module or a name in one)."""
     found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
@@ -31,7 +31,7 @@ def _project_imports(path: Path) -> set[str]:
             names = [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
         else:
             continue
-        found.update(n for n in names if n.split(".")[0] in ("services", "shared") and _module_path(n))
+        found.update(n for n in names if n.split(".")[0] in ("services", "shared"))
     return found
 
 
@@ -56,8 +56,9 @@ def _reachable(service: str) -> set[str]:
 
 @pytest.mark.parametrize("service", [*ROBOT_SIDE, "sim"])
 def test_a_service_imports_no_other_service(service):
-    others = {m for m in _reachable(service) if m.startswith("services.")
-              and not m.startswith(f"services.{service}")}
+    own = f"services.{service}"
+    others = {m for m in _reachable(service) if m.startswith("services.") and m != own
+              and not m.startswith(f"{own}.")}
     assert others == set(), f"services/{service} reaches into {sorted(others)}"
 
 
