@@ -30,7 +30,7 @@ $(STAMP): pyproject.toml Makefile
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m shared.cli episode --method $(METHOD) --world $(WORLD) --seed $(SEED) --scores-wait-s $(SCORES_WAIT_S) \
+	$(PY) -m lab.cli episode --method $(METHOD) --world $(WORLD) --seed $(SEED) --scores-wait-s $(SCORES_WAIT_S) \
 		--plot runs/demo/episode.png
 
 test: $(STAMP)
@@ -40,7 +40,7 @@ test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
 
 bench: $(STAMP)
-	$(PY) -m shared.cli bench --episodes 3 --frame-size 160x120
+	$(PY) -m lab.cli bench --episodes 3 --frame-size 160x120
 
 EPISODES ?= 100
 # lfg and its ablations wait for the embedded model (minutes an episode on 2 cores): `make eval-llm` runs them.
@@ -49,11 +49,11 @@ EVAL_METHODS ?= fbe,oracle,random,embedding,hybrid,oracle@2m,oracle@6m,random@2m
 LLM_WAIT_S ?= 300
 
 eval: $(STAMP)
-	$(PY) -m shared.cli eval --methods $(EVAL_METHODS) --world procedural --episodes $(EPISODES) \
+	$(PY) -m lab.cli eval --methods $(EVAL_METHODS) --world procedural --episodes $(EPISODES) \
 		--out runs/eval/procedural --topology inproc --scores-wait-s $(LLM_WAIT_S)
 
 eval-gibson: $(STAMP)
-	$(PY) -m shared.cli eval --methods $(EVAL_METHODS) --world gibson --houses ../shared/data/gibson-semmap \
+	$(PY) -m lab.cli eval --methods $(EVAL_METHODS) --world gibson --houses ../shared/data/gibson-semmap \
 		--episodes $(EPISODES) --out runs/eval/gibson --topology inproc --scores-wait-s $(LLM_WAIT_S)
 
 # The LLM rows: lfg and its ablations with the embedded SmolLM2, on generated houses and Gibson, in folders of
@@ -68,9 +68,9 @@ LLM_EPISODES ?= 100
 # the methods take turns of this many episodes, so that wherever a run of days stops they have about as many each
 LLM_TURN ?= 10
 eval-llm: $(STAMP)
-	$(LLM_ENV) $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world procedural \
+	$(LLM_ENV) $(PY) -m lab.cli eval --methods $(LLM_EVAL_METHODS) --world procedural \
 		--episodes $(LLM_EPISODES) --out runs/eval/procedural-llm --topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
-	$(LLM_ENV) $(PY) -m shared.cli eval --methods $(LLM_EVAL_METHODS) --world gibson \
+	$(LLM_ENV) $(PY) -m lab.cli eval --methods $(LLM_EVAL_METHODS) --world gibson \
 		--houses ../shared/data/gibson-semmap --episodes $(LLM_EPISODES) --out runs/eval/gibson-llm \
 		--topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
 
@@ -79,11 +79,11 @@ eval-llm: $(STAMP)
 GENERATED_RUNS = $(wildcard runs/eval/procedural/results.jsonl runs/eval/procedural-llm/results.jsonl)
 GIBSON_RUNS = $(wildcard runs/eval/gibson/results.jsonl runs/eval/gibson-llm/results.jsonl)
 eval-report: $(STAMP)
-	$(if $(GENERATED_RUNS),$(PY) -m shared.cli eval-report $(GENERATED_RUNS) \
+	$(if $(GENERATED_RUNS),$(PY) -m lab.cli eval-report $(GENERATED_RUNS) \
 		--out runs/eval/report-procedural --title "LFG-Nav eval: generated houses")
-	$(if $(GIBSON_RUNS),$(PY) -m shared.cli eval-report $(GIBSON_RUNS) \
+	$(if $(GIBSON_RUNS),$(PY) -m lab.cli eval-report $(GIBSON_RUNS) \
 		--out runs/eval/report-gibson --title "LFG-Nav eval: Gibson houses")
-	$(PY) -m shared.cli eval-table --out runs/eval/report-table.md --into README.md --plot runs/eval/record.png \
+	$(PY) -m lab.cli eval-table --out runs/eval/report-table.md --into README.md --plot runs/eval/record.png \
 		"generated houses=$(subst $(space),$(comma),$(GENERATED_RUNS))" "Gibson=$(subst $(space),$(comma),$(GIBSON_RUNS))"
 
 # The random scorer at LLM seeds 1 to 4 (the record's random row is seed 0) on the record's episodes: how far
@@ -92,15 +92,15 @@ eval-report: $(STAMP)
 RANDOM_SEEDS ?= 1 2 3 4
 eval-random-seeds: $(STAMP)
 	for s in $(RANDOM_SEEDS); do \
-		LFG_LLM_SEED=$$s $(PY) -m shared.cli eval --methods random --world procedural --episodes $(EPISODES) \
+		LFG_LLM_SEED=$$s $(PY) -m lab.cli eval --methods random --world procedural --episodes $(EPISODES) \
 			--out runs/eval/random-seeds/procedural-s$$s --topology inproc --scores-wait-s $(LLM_WAIT_S) || exit 1; \
-		LFG_LLM_SEED=$$s $(PY) -m shared.cli eval --methods random --world gibson --houses ../shared/data/gibson-semmap \
+		LFG_LLM_SEED=$$s $(PY) -m lab.cli eval --methods random --world gibson --houses ../shared/data/gibson-semmap \
 			--episodes $(EPISODES) --out runs/eval/random-seeds/gibson-s$$s --topology inproc \
 			--scores-wait-s $(LLM_WAIT_S) || exit 1; done
 	$(MAKE) eval-random-seeds-report
 
 # $(call random_seeds_report,WORLD,TITLE): the record's folder of WORLD and each seed's, its random renamed
-random_seeds_report = $(PY) -m shared.cli eval-report runs/eval/$(1) \
+random_seeds_report = $(PY) -m lab.cli eval-report runs/eval/$(1) \
 	$(foreach s,$(RANDOM_SEEDS),runs/eval/random-seeds/$(1)-s$(s):random=random-s$(s)) \
 	--out runs/eval/report-random-seeds-$(1) --title "LFG-Nav eval: random scores at seeds 0 $(RANDOM_SEEDS), $(2)"
 eval-random-seeds-report: $(STAMP)
@@ -111,28 +111,28 @@ eval-random-seeds-report: $(STAMP)
 # processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)
 LFG_EPISODES ?= 2
 bench-eval: $(STAMP)
-	$(PY) -m shared.cli eval --methods fbe --episodes 100 --out runs/bench/eval-inproc --topology inproc
-	$(PY) -m shared.cli eval --methods fbe --episodes 20 --out runs/bench/eval-processes --topology processes
-	$(PY) -m shared.cli eval --methods lfg --episodes $(LFG_EPISODES) --scores-wait-s $(LLM_WAIT_S) \
+	$(PY) -m lab.cli eval --methods fbe --episodes 100 --out runs/bench/eval-inproc --topology inproc
+	$(PY) -m lab.cli eval --methods fbe --episodes 20 --out runs/bench/eval-processes --topology processes
+	$(PY) -m lab.cli eval --methods lfg --episodes $(LFG_EPISODES) --scores-wait-s $(LLM_WAIT_S) \
 		--out runs/bench/eval-lfg-inproc --topology inproc
-	$(PY) -m shared.cli eval --methods lfg --episodes $(LFG_EPISODES) --scores-wait-s $(LLM_WAIT_S) \
+	$(PY) -m lab.cli eval --methods lfg --episodes $(LFG_EPISODES) --scores-wait-s $(LLM_WAIT_S) \
 		--out runs/bench/eval-lfg-processes --topology processes
-	$(PY) -m shared.cli eval-speed runs/bench/eval-inproc runs/bench/eval-processes \
+	$(PY) -m lab.cli eval-speed runs/bench/eval-inproc runs/bench/eval-processes \
 		runs/bench/eval-lfg-inproc runs/bench/eval-lfg-processes
 
 # seconds per lfg cluster set with 1, 2, 4 and 8 llama.cpp slots, prompt cache off and on (about 40 min)
 bench-llm-slots: $(STAMP)
 	for cache in false true; do for slots in 1 2 4 8; do \
 		LFG_LLM_EMBEDDED_CACHE_PROMPT=$$cache LFG_LLM_EMBEDDED_PARALLEL=$$slots LFG_LLM_CONCURRENCY=$$slots \
-		$(PY) -m shared.cli bench-llm cost --variants lfg --sets 3 || exit 1; done; done
+		$(PY) -m lab.cli bench-llm cost --variants lfg --sets 3 || exit 1; done; done
 
 bench-llm: $(STAMP)
-	$(PY) -m shared.cli bench-llm latency --episodes 5 --delays-s 0,3
-	$(PY) -m shared.cli bench-llm latency --episodes 5 --delays-s 0,3 --reply blank
-	$(PY) -m shared.cli bench-llm cost --sets 4
+	$(PY) -m lab.cli bench-llm latency --episodes 5 --delays-s 0,3
+	$(PY) -m lab.cli bench-llm latency --episodes 5 --delays-s 0,3 --reply blank
+	$(PY) -m lab.cli bench-llm cost --sets 4
 
 up: $(STAMP)
-	$(PY) -m shared.cli up
+	$(PY) -m lab.cli up
 
 # Each service natively against a router started from Python (`make router` in another shell).
 router: $(STAMP)

@@ -140,76 +140,9 @@ class MappingSettings(_Settings):
     detections_wait_s: float = Field(2.0, ge=0, description="how long a frame waits for its detections")
 
 
-SCORES_WAIT_MARGIN_S = 10.0  # beyond a planner's scores wait, before the sim resends the frame
-LOCKSTEP_DETECTIONS_WAIT_S = 30.0  # at most, with a scores wait: how long mapping waits for a frame's detections
-
 PlannerPolicy = Literal["fbe", "lfg", "greedy"]
 LlmVariant = Literal["lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding",
                      "lfg-rotated"]
-
-
-@dataclass(frozen=True)
-class Method:
-    """A method of the paper's comparison: how the planner uses scores, and which scorer makes them."""
-
-    name: str
-    policy: PlannerPolicy
-    variant: LlmVariant | None  # None: no scorer runs
-    local_embedding: bool = False  # the planner also scores clusters itself with the embedding model
-
-    def env(self) -> dict[str, str]:
-        """The settings that make a stack run this method."""
-        env = {"LFG_PLANNER_POLICY": self.policy}
-        if self.variant:
-            env["LFG_LLM_VARIANT"] = self.variant
-        if self.local_embedding:
-            env["LFG_PLANNER_LOCAL_EMBEDDING"] = "true"
-        return env
-
-
-METHODS: dict[str, Method] = {m.name: m for m in (
-    Method("fbe", "fbe", None),
-    Method("lfg", "lfg", "lfg"),
-    Method("greedy", "greedy", "greedy"),
-    Method("only-positive", "lfg", "only-positive"),
-    Method("no-cot", "lfg", "no-cot"),
-    Method("ask", "lfg", "ask"),
-    Method("random", "lfg", "random"),
-    # a control: greedy's planner on scores that know nothing, so that what greedy's results (success, SPL,
-    # score AUC) owe to its planner can be told from what they owe to its model
-    Method("greedy-random", "greedy", "random"),
-    Method("logprobs", "lfg", "logprobs"),
-    Method("embedding", "lfg", "embedding"),
-    Method("lfg-rotated", "lfg", "lfg-rotated"),
-    # embedding scores on the robot at once; the LLM's polled scores replace them when they come
-    Method("hybrid", "lfg", "lfg", local_embedding=True),
-)}
-
-# eval-only methods: their scores come from the ground truth and are published by the benchmark itself
-ORACLE = "oracle"
-ORACLES = (ORACLE, "oracle-positive")
-
-
-def scores_wait_env(wait_s: float) -> dict[str, str]:
-    """A lockstep scores wait, with a sim that neither resends a frame nor gives its episode up while the
-    planner is waiting for the scores it needs (SmolLM2 takes about 50 s for an lfg set), and a mapping
-    that waits for a frame's detections longer than usual, so that a perception slowed down by a loaded
-    machine does not change the map and with it the episode."""
-    env = {"LFG_PLANNER_SCORES_WAIT_S": str(wait_s)}
-    if wait_s > 0:
-        detections_wait_s = max(MappingSettings.model_fields["detections_wait_s"].default,
-                                min(LOCKSTEP_DETECTIONS_WAIT_S, wait_s))
-        default = SimSettings.model_fields["action_timeout_s"].default
-        env["LFG_MAPPING_DETECTIONS_WAIT_S"] = str(detections_wait_s)
-        env["LFG_SIM_ACTION_TIMEOUT_S"] = str(max(default, wait_s + detections_wait_s + SCORES_WAIT_MARGIN_S))
-    return env
-
-
-def method(name: str) -> Method:
-    try:
-        return METHODS[name]
-    except KeyError:
-        raise ValueError(f"unknown method {name!r}; known: {', '.join(METHODS)}") from None
 
 
 class PlannerSettings(_Settings):

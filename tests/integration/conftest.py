@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from shared.bus import open_session
-from shared.stack import ALL_SERVICES, Stack
+from lab.stack import ALL_SERVICES, Stack
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import httpx
 
-from shared.stack import Stack
+from lab.stack import Stack
 
 
 def metric(stack: Stack, service: str, name: str, **labels: str) -> float:

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from shared.evaluate import ResultsLog, episode_jobs, parse_methods, run_eval
-from shared.evalreport import write_report
+from lab.eval.run import ResultsLog, episode_jobs, parse_methods, run_eval
+from lab.eval.report import write_report
 
 pytestmark = pytest.mark.integration
 

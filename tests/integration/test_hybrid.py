@@ -14,11 +14,11 @@ import httpx
 import pytest
 
 from shared.bus import open_session
-from shared.episode_client import run_episode
+from lab.episode_client import run_episode
 from shared.keys import Stream, key_expr
 from shared.messages import Scores, decode
-from shared.scripted_llm import Script, ScriptedLLMServer
-from shared.stack import ALL_SERVICES, Stack
+from lab.scripted_llm import Script, ScriptedLLMServer
+from lab.stack import ALL_SERVICES, Stack
 from tests.integration.probes import metric
 
 pytestmark = pytest.mark.integration
@@ -102,7 +102,7 @@ def test_a_missing_embedding_model_stops_the_planner_before_it_joins_the_bus(tmp
     import subprocess
     import sys
 
-    from shared.stack import REPO_ROOT
+    from lab.stack import REPO_ROOT
 
     env = {"LFG_PLANNER_POLICY": "lfg", "LFG_PLANNER_LOCAL_EMBEDDING": "true",
            "LFG_EMBEDDING_MODEL_DIR": str(tmp_path / "no-model"), "LFG_ROUTER": "tcp/127.0.0.1:9",

@@ -16,11 +16,11 @@ import httpx
 import pytest
 
 from shared.bus import open_session
-from shared.episode_client import run_episode
+from lab.episode_client import run_episode
 from shared.keys import Stream, key_expr
 from shared.messages import ClusterInfo, Clusters, Scores, decode, encode
-from shared.scripted_llm import Script, ScriptedLLMServer
-from shared.stack import ALL_SERVICES, Stack
+from lab.scripted_llm import Script, ScriptedLLMServer
+from lab.stack import ALL_SERVICES, Stack
 from tests.integration.probes import metric, state
 
 pytestmark = pytest.mark.integration

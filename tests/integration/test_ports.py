@@ -10,9 +10,9 @@ import httpx
 import pytest
 
 from shared.config import EXIT_PORT_IN_USE, BusSettings
-from shared.inproc import InprocStack
+from lab.inproc import InprocStack
 from shared.runner import PortInUse, ServiceRunner, ServiceShell
-from shared.stack import ALL_SERVICES, Stack, StackError, free_port
+from lab.stack import ALL_SERVICES, Stack, StackError, free_port
 
 pytestmark = pytest.mark.integration
 

@@ -15,9 +15,9 @@ import pytest
 
 from services.sim.generator import generate_house
 from services.sim.house import house_from_dict, save_house
-from shared.episode_client import run_episode
+from lab.episode_client import run_episode
 from shared.keys import Stream, key_expr, stream_of
-from shared.stack import ALL_SERVICES
+from lab.stack import ALL_SERVICES
 from tests.integration.probes import metric
 
 pytestmark = pytest.mark.integration
@@ -173,7 +173,7 @@ def test_malformed_messages_on_every_input_topic_do_not_stop_an_episode(stack, s
 
 
 def test_an_unknown_house_is_refused_with_a_clear_error(stack, session):
-    from shared.episode_client import EpisodeError, start_episode
+    from lab.episode_client import EpisodeError, start_episode
 
     with pytest.raises(EpisodeError, match="no house file"):
         start_episode(session, ROBOT, world="file", house="/nonexistent/house.json", seed=0)

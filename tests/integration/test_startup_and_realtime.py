@@ -8,8 +8,8 @@ import time
 import pytest
 
 from shared.bus import open_session
-from shared.episode_client import run_episode, start_episode
-from shared.stack import ROBOT_SERVICES, Stack
+from lab.episode_client import run_episode, start_episode
+from lab.stack import ROBOT_SERVICES, Stack
 
 pytestmark = pytest.mark.integration
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from shared.bus import open_session
-from shared.episode_client import run_episode
-from shared.inproc import InprocStack
+from lab.episode_client import run_episode
+from lab.inproc import InprocStack
 
 pytestmark = pytest.mark.integration
 

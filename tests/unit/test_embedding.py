@@ -151,7 +151,7 @@ def test_hybrid_llm_scores_replace_or_blend_with_embedding_scores():
 
 
 def test_an_inproc_stack_gives_its_embedding_settings_to_the_planner(tmp_path):
-    from shared.inproc import InprocStack
+    from lab.inproc import InprocStack
 
     stack = InprocStack("t-inproc-embedding", {"LFG_PLANNER_POLICY": "lfg", "LFG_PLANNER_LOCAL_EMBEDDING": "true",
                                                "LFG_EMBEDDING_MODEL_DIR": str(tmp_path / "nowhere")})

@@ -1,4 +1,4 @@
-"""The `lfg eval` report (shared/evalreport.py): intervals, loading, summaries, paired gains, tables, files."""
+"""The `lfg eval` report (lab/eval/report.py): intervals, loading, summaries, paired gains, tables, files."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from shared.evalreport import (
+from lab.eval.report import (
     TABLE_END,
     TABLE_START,
     EvalReportError,
@@ -35,7 +35,7 @@ from shared.evalreport import (
     write_report,
     write_report_rows,
 )
-from shared.evalreport import _method_labels
+from lab.eval.report import _method_labels
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -123,7 +123,7 @@ def test_load_results_ignores_a_truncated_last_line_and_blank_lines(tmp_path, ca
     rows = [make_row("fbe", "h1", 0, True), make_row("lfg", "h1", 0, False)]
     path = write_jsonl(tmp_path / "results.jsonl",
                        [json.dumps(rows[0]), "", json.dumps(rows[1]), "   ", json.dumps(rows[0])[:40]])
-    with caplog.at_level(logging.WARNING, logger="shared.evalreport"):
+    with caplog.at_level(logging.WARNING, logger="lab.eval.report"):
         loaded = load_results(path)
     assert loaded == rows
     assert any("malformed last line" in record.getMessage() for record in caplog.records)
@@ -605,7 +605,7 @@ def test_write_report_refuses_empty_results(tmp_path):
 
 
 def test_speed_is_episodes_per_minute_of_the_episodes_own_time():
-    from shared.evalreport import speed_table
+    from lab.eval.report import speed_table
 
     rows = [make_row("fbe", "h1", i, True) | {"topology": "inproc", "wall_s": 3.0, "steps": 150} for i in range(4)]
     rows += [make_row("lfg", "h1", 0, True) | {"topology": "processes", "wall_s": 600.0, "steps": 300}]
@@ -619,7 +619,7 @@ def test_speed_is_episodes_per_minute_of_the_episodes_own_time():
 
 
 def test_merge_results_renames_per_source_and_counts_each_episode_once(tmp_path):
-    from shared.evalreport import merge_results
+    from lab.eval.report import merge_results
 
     first = write_jsonl(tmp_path / "a.jsonl", [json.dumps(make_row(m, "h", i, i < 2)) for m in ("fbe", "embedding")
                                                for i in range(4)])
@@ -644,7 +644,7 @@ def test_eval_report_command_writes_one_report_from_several_folders(tmp_path):
         write_jsonl(tmp_path / name / "results.jsonl", [json.dumps(make_row(method, "h", i, i % 2 == 0 or
                                                                             method == "oracle")) for i in range(6)])
     out = tmp_path / "merged"
-    command = [sys.executable, "-m", "shared.cli", "eval-report", str(tmp_path / "fbe-run"),
+    command = [sys.executable, "-m", "lab.cli", "eval-report", str(tmp_path / "fbe-run"),
                f"{tmp_path / 'sweep-run'}:oracle=oracle@2m", "--out", str(out), "--title", "Merged"]
     done = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -695,7 +695,7 @@ def test_eval_table_command_merges_each_worlds_folders_and_leaves_out_an_empty_w
                     [json.dumps(make_row(method, "h", i, i < 3)) for i in range(4)])
     out = tmp_path / "table.md"
     plot = tmp_path / "plots" / "record.png"
-    done = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", "--out", str(out), "--plot", str(plot),
+    done = subprocess.run([sys.executable, "-m", "lab.cli", "eval-table", "--out", str(out), "--plot", str(plot),
                            f"Gibson={tmp_path / 'base'},{tmp_path / 'llm'}", "generated="],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -707,16 +707,16 @@ def test_eval_table_command_merges_each_worlds_folders_and_leaves_out_an_empty_w
     assert [line.split(" | ")[:2] for line in lines[2:]] == [["| fbe", "4"], ["| lfg", "4"]]
     readme = tmp_path / "README.md"
     readme.write_text(f"# Results\n\n{TABLE_START}\n| an old table |\n{TABLE_END}\n\nWhat it says.\n")
-    into = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", "--into", str(readme),
+    into = subprocess.run([sys.executable, "-m", "lab.cli", "eval-table", "--into", str(readme),
                            f"Gibson={tmp_path / 'base'},{tmp_path / 'llm'}"], capture_output=True, text=True, timeout=120)
     assert into.returncode == 0, into.stderr
     assert readme.read_text() == f"# Results\n\n{TABLE_START}\n{done.stdout}{TABLE_END}\n\nWhat it says.\n"
     readme.write_text("no markers here\n")
-    unmarked = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", "--into", str(readme),
+    unmarked = subprocess.run([sys.executable, "-m", "lab.cli", "eval-table", "--into", str(readme),
                                f"Gibson={tmp_path / 'base'}"], capture_output=True, text=True, timeout=120)
     assert unmarked.returncode != 0 and "no_markers" in unmarked.stderr
     assert readme.read_text() == "no markers here\n"  # left as it was
-    bad = subprocess.run([sys.executable, "-m", "shared.cli", "eval-table", str(tmp_path / "base")],
+    bad = subprocess.run([sys.executable, "-m", "lab.cli", "eval-table", str(tmp_path / "base")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "a world is NAME=FOLDER" in bad.stderr
 
@@ -777,17 +777,17 @@ def test_eval_pairs_command_prints_won_and_lost_and_names_bad_input(tmp_path):
     write_jsonl(tmp_path / "results.jsonl",
                 [json.dumps(make_row("fbe", "h", i, i < 2)) for i in range(4)]
                 + [json.dumps(make_row("lfg", "h", i, i > 0)) for i in range(4)])
-    done = subprocess.run([sys.executable, "-m", "shared.cli", "eval-pairs", str(tmp_path)],
+    done = subprocess.run([sys.executable, "-m", "lab.cli", "eval-pairs", str(tmp_path)],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0].startswith("| method | episodes | won vs fbe | lost |")
     assert lines[2].split(" | ")[:5] == ["| lfg", "4", "2", "1", "1.00"]  # exact McNemar p of 2 won, 1 lost
     assert "differently in 3 (houses: 1)" in done.stdout and "fbe 1, lfg 2" in done.stdout
-    alone = subprocess.run([sys.executable, "-m", "shared.cli", "eval-pairs", str(tmp_path), "--methods", "oracle"],
+    alone = subprocess.run([sys.executable, "-m", "lab.cli", "eval-pairs", str(tmp_path), "--methods", "oracle"],
                            capture_output=True, text=True, timeout=120)
     assert alone.returncode != 0 and "no method shares an episode with 'fbe'" in alone.stderr
     assert "no rows for oracle" in alone.stderr  # a named method without rows is an error, not dropped
-    missing = subprocess.run([sys.executable, "-m", "shared.cli", "eval-pairs", str(tmp_path / "nowhere")],
+    missing = subprocess.run([sys.executable, "-m", "lab.cli", "eval-pairs", str(tmp_path / "nowhere")],
                              capture_output=True, text=True, timeout=120)
     assert missing.returncode != 0 and "does not exist" in missing.stderr

@@ -1,12 +1,12 @@
-"""Method and episode lists of `lfg eval` (shared/evaluate.py)."""
+"""Method and episode lists of `lfg eval` (lab/eval/run.py)."""
 
 from __future__ import annotations
 
 import pytest
 
-from shared.cli import build_parser
-from shared.config import METHODS, ORACLES
-from shared.evaluate import EvalError, episode_jobs, parse_methods
+from lab.cli import build_parser
+from lab.methods import METHODS, ORACLES
+from lab.eval.run import EvalError, episode_jobs, parse_methods
 
 
 def test_methods_parse_with_thresholds_and_unknown_ones_are_refused():
@@ -60,7 +60,7 @@ def test_house_files_skip_their_episode_files_and_an_empty_folder_is_an_error(tm
 def test_code_version_names_the_commit_and_only_code_changes_mark_it(tmp_path, monkeypatch):
     import subprocess
 
-    from shared import evaluate
+    from lab.eval import run as evaluate
 
     repo = tmp_path / "repo"
     for folder in ("shared", "runs"):
@@ -92,7 +92,7 @@ def test_code_version_names_the_commit_and_only_code_changes_mark_it(tmp_path, m
 
 
 def test_turns_advance_every_method_together_and_skip_what_is_done(tmp_path):
-    from shared.evaluate import ResultsLog, _iter_pending, run_eval
+    from lab.eval.run import ResultsLog, _iter_pending, run_eval
 
     methods = parse_methods("fbe,lfg")
     jobs = episode_jobs("procedural", 5, 0, None)
@@ -113,7 +113,7 @@ def test_the_eval_command_refuses_a_turn_of_no_episodes(tmp_path):
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, "-m", "shared.cli", "eval", "--methods", "fbe", "--episodes", "2",
+    done = subprocess.run([sys.executable, "-m", "lab.cli", "eval", "--methods", "fbe", "--episodes", "2",
                            "--turn", "0", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert done.returncode != 0 and "--turn is a number of episodes" in done.stderr
     assert not (tmp_path / "results.jsonl").exists()

@@ -1,4 +1,4 @@
-"""OpenAIChatClient (services/llm/backends.py) against the real scripted HTTP server (shared/scripted_llm.py)."""
+"""OpenAIChatClient (services/llm/backends.py) against the real scripted HTTP server (lab/scripted_llm.py)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import prometheus_client
 import pytest
 
 from services.llm.backends import ChatReply, ChatRequest, LlmError, OpenAIChatClient, parse_retry_after
-from shared.scripted_llm import Script, ScriptedLLMServer
+from lab.scripted_llm import Script, ScriptedLLMServer
 
 MESSAGES = [{"role": "system", "content": "You guide a robot."},
             {"role": "user", "content": "Which cluster has the bed?"}]

@@ -1,5 +1,5 @@
 """Studies of the answer cache: the position profile (`lfg llm-bias`) and the reasoning audit (`lfg llm-audit`)
-of services/llm/cache.py, and the label-affinity study (`lfg llm-affinity`) of shared/labelaffinity.py."""
+of services/llm/cache.py, and the label-affinity study (`lfg llm-affinity`) of lab/labelaffinity.py."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import json
 import pytest
 
 from services.llm.cache import AnswerCache, cache_key, position_profile, reasoning_audit
-from shared.cli import main
-from shared.labelaffinity import affinity_study, label_affinity, recipe_placements
+from lab.cli import main
+from lab.labelaffinity import affinity_study, label_affinity, recipe_placements
 
 
 def _fill(path, answers: list[tuple[str, list, list]]) -> None:

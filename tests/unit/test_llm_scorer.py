@@ -11,7 +11,7 @@ from services.llm.cache import AnswerCache
 from services.llm.prompts import PromptError, describe_clusters
 from services.llm.scorer import VARIANTS, ClusterScorer, SamplingSettings
 from shared.messages import ClusterInfo
-from shared.scripted_llm import Script, ScriptedLLMServer
+from lab.scripted_llm import Script, ScriptedLLMServer
 
 GOAL = "toilet"
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
-from shared.config import METHODS, LlmSettings, PlannerSettings, method
+from lab.methods import METHODS, method
+from shared.config import LlmSettings, PlannerSettings
 
 
 def test_openai_backend_without_endpoint_is_refused_at_start(monkeypatch):
@@ -52,7 +53,8 @@ def test_planner_never_waits_for_scores_by_default():
 
 
 def test_a_scores_wait_keeps_the_sim_from_giving_the_step_up():
-    from shared.config import MappingSettings, SimSettings, scores_wait_env
+    from lab.methods import scores_wait_env
+    from shared.config import MappingSettings, SimSettings
 
     assert scores_wait_env(0) == {"LFG_PLANNER_SCORES_WAIT_S": "0"}
     env = scores_wait_env(300)

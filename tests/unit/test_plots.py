@@ -1,4 +1,4 @@
-"""An episode's picture (shared/plots.py): the robot's map with its path, and the goals where the caller knows them."""
+"""An episode's picture (lab/plots.py): the robot's map with its path, and the goals where the caller knows them."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 
 from shared.geometry import GridSpec, Pose2D
 from shared.messages import GridInfo, MapGrid, WirePose
-from shared.plots import draw_episode_map
+from lab.plots import draw_episode_map
 
 
 def _map_grid() -> MapGrid:

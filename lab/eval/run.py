@@ -24,10 +24,11 @@ from typing import Any, Iterator
 from tqdm import tqdm
 
 from shared.bus import open_session
-from shared.config import METHODS, ORACLE, ORACLES, SimSettings, method, scores_wait_env
-from shared.episode_client import EpisodeRecorder, run_episode
+from lab.methods import METHODS, ORACLE, ORACLES, method, scores_wait_env
+from shared.config import SimSettings
+from lab.episode_client import EpisodeRecorder, run_episode
 from shared.geometry import CameraModel
-from shared.stack import REPO_ROOT, ROBOT_SERVICES, Stack, services_for
+from lab.stack import REPO_ROOT, ROBOT_SERVICES, Stack, services_for
 
 log = logging.getLogger(__name__)
 
@@ -205,7 +206,7 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                 out_dir: Path, topology: str, plot_jobs: set[str]) -> None:
     robot = f"eval-{re.sub(r'[^a-z0-9-]', '-', m.label)}"
     if topology == "inproc":
-        from shared.inproc import InprocStack
+        from lab.inproc import InprocStack
 
         stack = InprocStack(robot, env)
     else:
@@ -217,11 +218,11 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
         camera = _sim_camera(env)  # the truth counts the goal instances the sim's camera can see
         try:
             if m.name in ORACLES:
-                from shared.oracle import OracleScorer
+                from lab.oracle import OracleScorer
 
                 oracle = OracleScorer(session, stack.robot_id, negatives=m.name == ORACLE, camera=camera)
             if m.scored:
-                from shared.oracle import ScoreAudit
+                from lab.oracle import ScoreAudit
 
                 audit = ScoreAudit(session, stack.robot_id, camera=camera)
             for job in pending:
@@ -233,7 +234,7 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                                                 world=job.world, seed=job.seed, house=job.house,
                                                 episode_index=job.episode_index, max_steps=max_steps)
                 if recorder is not None:
-                    from shared.oracle import goal_points
+                    from lab.oracle import goal_points
 
                     time.sleep(0.2)  # the last map message may trail the result
                     recorder.close()

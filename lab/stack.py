@@ -197,7 +197,7 @@ class Stack:
 
 def services_for(method_name: str) -> tuple[str, ...]:
     """The services a method needs: every robot service, plus the LLM service when it scores clusters."""
-    from shared.config import method
+    from lab.methods import method
 
     return ROBOT_SERVICES + (LAPTOP_SERVICES if method(method_name).variant else ())
 

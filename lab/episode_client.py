@@ -77,7 +77,7 @@ class EpisodeRecorder:
             sub.undeclare()
 
     def draw(self, out_png: Path, title: str = "", goal_xy: np.ndarray | None = None) -> Path | None:
-        from shared.plots import draw_episode_map
+        from lab.plots import draw_episode_map
 
         if self.last_grid is None:
             return None

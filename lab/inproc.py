@@ -22,7 +22,7 @@ from shared.bus import open_router
 from shared.config import (BusSettings, LlmSettings, MappingSettings, PerceptionSettings, PlannerSettings,
                            SimSettings)
 from shared.runner import ServiceRunner
-from shared.stack import ALL_SERVICES, StackError, free_endpoint
+from lab.stack import ALL_SERVICES, StackError, free_endpoint
 
 SERVICES = {  # name -> (module, shell class, settings class)
     "sim": ("services.sim.service", "SimService", SimSettings),
@@ -56,7 +56,7 @@ class _Running:
 
 
 class InprocStack:
-    """Interface of `shared.stack.Stack` as far as the benchmark uses it: ensure, stop, ports, endpoint.
+    """Interface of `lab.stack.Stack` as far as the benchmark uses it: ensure, stop, ports, endpoint.
 
     Each service binds HTTP port 0 and `http_ports` is filled in from what it got once it is ready: a
     number picked in advance could be taken by another program before the service binds it.

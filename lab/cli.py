@@ -12,7 +12,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from shared.config import METHODS, ORACLES, BusSettings, SimSettings, method, scores_wait_env
+from lab.methods import METHODS, ORACLES, method, scores_wait_env
+from shared.config import BusSettings, SimSettings
 from shared.logs import configure_logging
 
 log = logging.getLogger("lfg")
@@ -82,7 +83,7 @@ def _stack_env(args: argparse.Namespace) -> dict[str, str]:
 
 def _stack(bus: BusSettings, args: argparse.Namespace):
     """The stack `lfg episode` and `lfg up` start or join, on the configured router."""
-    from shared.stack import Stack
+    from lab.stack import Stack
 
     return Stack(robot_id=bus.robot_id, router_endpoint=bus.router_endpoints[0], env=_stack_env(args),
                  log_dir=Path(args.log_dir) if args.log_dir else None)
@@ -90,8 +91,8 @@ def _stack(bus: BusSettings, args: argparse.Namespace):
 
 def _cmd_episode(args: argparse.Namespace) -> int:
     from shared.bus import open_session
-    from shared.episode_client import EpisodeRecorder, run_episode
-    from shared.stack import services_for
+    from lab.episode_client import EpisodeRecorder, run_episode
+    from lab.stack import services_for
 
     bus = BusSettings()
     stack = _stack(bus, args)
@@ -129,7 +130,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from shared.stack import services_for
+    from lab.stack import services_for
 
     bus = BusSettings()
     stack = _stack(bus, args)
@@ -156,14 +157,14 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from shared.bench import run_bench
+    from lab.bench import run_bench
 
     print(json.dumps(run_bench(episodes=args.episodes, seed=args.seed, frame_size=args.frame_size)), flush=True)
     return 0
 
 
 def _cmd_bench_llm(args: argparse.Namespace) -> int:
-    from shared.bench import run_llm_cost_bench, run_llm_latency_bench
+    from lab.bench import run_llm_cost_bench, run_llm_latency_bench
 
     if args.what == "latency":
         delays = tuple(float(d) for d in args.delays_s.split(","))
@@ -177,7 +178,7 @@ def _cmd_bench_llm(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_speed(args: argparse.Namespace) -> int:
-    from shared.evalreport import load_results, speed_table
+    from lab.eval.report import load_results, speed_table
 
     for folder in args.dirs:
         for line in speed_table(load_results(Path(folder) / "results.jsonl")):
@@ -188,7 +189,7 @@ def _cmd_eval_speed(args: argparse.Namespace) -> int:
 def _cmd_llm_cache(args: argparse.Namespace) -> int:
     """`lfg llm-bias`, `llm-audit` and `llm-affinity`: one JSON line per variant (and set size) of a cache study."""
     from services.llm.cache import position_profile, reasoning_audit
-    from shared.labelaffinity import affinity_study
+    from lab.labelaffinity import affinity_study
 
     path = Path(args.cache)
     path = path / "llm-cache.sqlite" if path.is_dir() else path
@@ -221,7 +222,7 @@ def _parse_report_source(spec: str) -> tuple[Path, dict[str, str]]:
 
 
 def _cmd_eval_report(args: argparse.Namespace) -> int:
-    from shared.evalreport import EvalReportError, merge_results, write_report_rows
+    from lab.eval.report import EvalReportError, merge_results, write_report_rows
 
     sources = [_parse_report_source(spec) for spec in args.sources]
     out = Path(args.out)
@@ -241,7 +242,7 @@ def _cmd_eval_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_pairs(args: argparse.Namespace) -> int:
-    from shared.evalreport import EvalReportError, episode_outcomes, merge_results, outcome_spread, outcomes_table
+    from lab.eval.report import EvalReportError, episode_outcomes, merge_results, outcome_spread, outcomes_table
 
     try:
         rows = merge_results([_parse_report_source(spec) for spec in args.sources])
@@ -267,7 +268,7 @@ def _cmd_eval_pairs(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_table(args: argparse.Namespace) -> int:
-    from shared.evalreport import EvalReportError, embed_table, merge_results, plot_worlds, worlds_table
+    from lab.eval.report import EvalReportError, embed_table, merge_results, plot_worlds, worlds_table
 
     worlds: dict[str, list[dict]] = {}
     for spec in args.worlds:
@@ -300,8 +301,8 @@ def _cmd_eval_table(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from shared.evaluate import EvalError, episode_jobs, parse_methods, run_eval
-    from shared.evalreport import write_report
+    from lab.eval.run import EvalError, episode_jobs, parse_methods, run_eval
+    from lab.eval.report import write_report
 
     out = Path(args.out)
     try:

@@ -11,8 +11,8 @@ import httpx
 from tqdm import tqdm
 
 from shared.bus import open_session
-from shared.episode_client import run_episode
-from shared.stack import ALL_SERVICES, Stack
+from lab.episode_client import run_episode
+from lab.stack import ALL_SERVICES, Stack
 
 
 def _state(stack: Stack, service: str) -> dict[str, Any]:
@@ -73,11 +73,11 @@ def run_llm_latency_bench(delays_s: tuple[float, ...] = (0.0, 3.0), episodes: in
                           max_steps: int = 300, reply: str = "first") -> dict[str, Any]:
     """Planner decision latency in realtime mode with an LLM answering at once versus slowly.
 
-    The LLM is the scripted OpenAI-compatible server of `shared.scripted_llm` (a real HTTP server)
+    The LLM is the scripted OpenAI-compatible server of `lab.scripted_llm` (a real HTTP server)
     delaying each request by `delay_s`; the planner must not notice, since it never waits for scores
     in realtime mode.
     """
-    from shared.scripted_llm import Script, ScriptedLLMServer
+    from lab.scripted_llm import Script, ScriptedLLMServer
 
     report: dict[str, Any] = {"bench": "llm_latency_realtime", "episodes": episodes, "reply": reply, "runs": []}
     for delay_s in delays_s:
