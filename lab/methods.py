@@ -74,3 +74,20 @@ def method(name: str) -> Method:
         return METHODS[name]
     except KeyError:
         raise ValueError(f"unknown method {name!r}; known: {', '.join(METHODS)}") from None
+
+
+# The paper's HM3D ObjectNav results (percent). A different simulator and scene set from ours, so they are
+# reference columns only, never compared statistically.
+PAPER_HM3D: dict[str, dict[str, float]] = {
+    "fbe": {"success": 61.1, "spl": 34.0},
+    "greedy": {"success": 54.4, "spl": 26.9},
+    "lfg": {"success": 68.9, "spl": 36.0},
+    "no-cot": {"success": 62.3},
+    "only-positive": {"success": 64.2},
+    "random": {"success": 61.1},
+    "logprobs": {"success": 60.4},
+    "ask": {"success": 62.4},
+}
+
+TABLE1_METHODS: tuple[str, ...] = ("fbe", "greedy", "lfg", "embedding", "hybrid", "oracle", "oracle-positive")
+ABLATION_METHODS: tuple[str, ...] = ("only-positive", "no-cot", "ask", "random", "logprobs")

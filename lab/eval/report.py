@@ -24,25 +24,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
 
+from lab.methods import ABLATION_METHODS, PAPER_HM3D, TABLE1_METHODS
 from shared.config import PlannerSettings
 
 log = logging.getLogger(__name__)
-
-# The paper's HM3D ObjectNav results (percent). A different simulator and scene set from ours, so they are
-# reference columns only, never compared statistically.
-PAPER_HM3D: dict[str, dict[str, float]] = {
-    "fbe": {"success": 61.1, "spl": 34.0},
-    "greedy": {"success": 54.4, "spl": 26.9},
-    "lfg": {"success": 68.9, "spl": 36.0},
-    "no-cot": {"success": 62.3},
-    "only-positive": {"success": 64.2},
-    "random": {"success": 61.1},
-    "logprobs": {"success": 60.4},
-    "ask": {"success": 62.4},
-}
-
-TABLE1_METHODS: tuple[str, ...] = ("fbe", "greedy", "lfg", "embedding", "hybrid", "oracle", "oracle-positive")
-ABLATION_METHODS: tuple[str, ...] = ("only-positive", "no-cot", "ask", "random", "logprobs")
 
 _Z95 = float(stats.norm.ppf(0.975))
 _RUN_TOKEN = re.compile(r"~[0-9a-fA-F]+$")
