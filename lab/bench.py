@@ -10,9 +10,9 @@ from typing import Any
 import httpx
 from tqdm import tqdm
 
-from shared.bus import open_session
 from lab.episode_client import run_episode
 from lab.stack import ALL_SERVICES, Stack
+from shared.bus import open_session
 
 
 def _state(stack: Stack, service: str) -> dict[str, Any]:
@@ -136,13 +136,14 @@ def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, 
     (the embedding variant: its sentence-embedding model, first with an empty vector cache, then warm)."""
     import asyncio
 
-    from shared.embedding import EmbeddingScorer
-
     from services.llm.backends import OpenAIChatClient
     from services.llm.embedded import EmbeddedLlamaServer
     from services.llm.prompts import describe_clusters
-    from services.llm.scorer import ClusterScorer, SamplingSettings
-    from shared.config import LlmSettings
+    from services.llm.scorer import ClusterScorer
+    from services.llm.scorers import scorer_row
+    from services.llm.scorers.base import SamplingSettings
+    from services.llm.settings import LlmSettings
+    from shared.embedding import EmbeddingScorer
 
     # The server and sampling follow LFG_LLM_* as the llm service would (slots, threads, prompt cache, reply length).
     s = LlmSettings()
@@ -154,7 +155,7 @@ def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, 
             async def one_variant() -> list[dict[str, Any]]:
                 client = OpenAIChatClient(server.base_url, server.model_name, timeout_s=120, concurrency=s.concurrency)
                 replies: dict[str, int] = {}
-                embedder = EmbeddingScorer() if variant == "embedding" else None
+                embedder = EmbeddingScorer() if scorer_row(variant).needs == "embedding" else None
                 sampling = SamplingSettings(n_samples=n_samples, temperature=s.temperature, max_tokens=s.max_tokens,
                                             seed=s.seed)
                 scorer = ClusterScorer(variant, client, server.model_name, sampling,

@@ -18,11 +18,17 @@ from typing import Iterator
 
 import zenoh
 
-from shared.bus import open_router
-from shared.config import (BusSettings, LlmSettings, MappingSettings, PerceptionSettings, PlannerSettings,
-                           SimSettings)
-from shared.runner import ServiceRunner
 from lab.stack import ALL_SERVICES, StackError, free_endpoint
+from services.llm.settings import LlmSettings
+from shared.bus import open_router
+from shared.config import (
+    BusSettings,
+    MappingSettings,
+    PerceptionSettings,
+    PlannerSettings,
+    SimSettings,
+)
+from shared.runner import ServiceRunner
 
 SERVICES = {  # name -> (module, shell class, settings class)
     "sim": ("services.sim.service", "SimService", SimSettings),

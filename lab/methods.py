@@ -3,13 +3,13 @@ scores, and which scorer makes them; the settings that make a stack run one."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from shared.config import LlmVariant, MappingSettings, PlannerPolicy, SimSettings
+from services.llm.scorers import SCORERS, ReportTable, ScorerRow, scorer_row
+from shared.config import MappingSettings, PlannerPolicy, SimSettings
 
 SCORES_WAIT_MARGIN_S = 10.0  # beyond a planner's scores wait, before the sim resends the frame
 LOCKSTEP_DETECTIONS_WAIT_S = 30.0  # at most, with a scores wait: how long mapping waits for a frame's detections
-
 
 
 @dataclass(frozen=True)
@@ -18,8 +18,14 @@ class Method:
 
     name: str
     policy: PlannerPolicy
-    variant: LlmVariant | None  # None: no scorer runs
+    variant: str | None  # a row of the scorer table; None: no scorer runs
     local_embedding: bool = False  # the planner also scores clusters itself with the embedding model
+    table: ReportTable = "other"  # where the reports list it: the paper's table 1 ("main"), table 2, or after
+    paper_hm3d: dict[str, float] = field(default_factory=dict)  # the paper's HM3D success/SPL (%)
+
+    def __post_init__(self) -> None:
+        if self.variant is not None:
+            scorer_row(self.variant)
 
     def env(self) -> dict[str, str]:
         """The settings that make a stack run this method."""
@@ -31,22 +37,19 @@ class Method:
         return env
 
 
+def _scorer_method(name: str, row: ScorerRow) -> Method:
+    return Method(name, row.policy, name, table=row.table, paper_hm3d=row.paper_hm3d)
+
+
+# FBE, one method per scorer of the table (same name), and the compositions that use a scorer another way
 METHODS: dict[str, Method] = {m.name: m for m in (
-    Method("fbe", "fbe", None),
-    Method("lfg", "lfg", "lfg"),
-    Method("greedy", "greedy", "greedy"),
-    Method("only-positive", "lfg", "only-positive"),
-    Method("no-cot", "lfg", "no-cot"),
-    Method("ask", "lfg", "ask"),
-    Method("random", "lfg", "random"),
+    Method("fbe", "fbe", None, table="main", paper_hm3d={"success": 61.1, "spl": 34.0}),
+    *(_scorer_method(name, row) for name, row in SCORERS.items()),
     # a control: greedy's planner on scores that know nothing, so that what greedy's results (success, SPL,
     # score AUC) owe to its planner can be told from what they owe to its model
     Method("greedy-random", "greedy", "random"),
-    Method("logprobs", "lfg", "logprobs"),
-    Method("embedding", "lfg", "embedding"),
-    Method("lfg-rotated", "lfg", "lfg-rotated"),
     # embedding scores on the robot at once; the LLM's polled scores replace them when they come
-    Method("hybrid", "lfg", "lfg", local_embedding=True),
+    Method("hybrid", "lfg", "lfg", local_embedding=True, table="main"),
 )}
 
 # eval-only methods: their scores come from the ground truth and are published by the benchmark itself
@@ -78,16 +81,7 @@ def method(name: str) -> Method:
 
 # The paper's HM3D ObjectNav results (percent). A different simulator and scene set from ours, so they are
 # reference columns only, never compared statistically.
-PAPER_HM3D: dict[str, dict[str, float]] = {
-    "fbe": {"success": 61.1, "spl": 34.0},
-    "greedy": {"success": 54.4, "spl": 26.9},
-    "lfg": {"success": 68.9, "spl": 36.0},
-    "no-cot": {"success": 62.3},
-    "only-positive": {"success": 64.2},
-    "random": {"success": 61.1},
-    "logprobs": {"success": 60.4},
-    "ask": {"success": 62.4},
-}
-
-TABLE1_METHODS: tuple[str, ...] = ("fbe", "greedy", "lfg", "embedding", "hybrid", "oracle", "oracle-positive")
-ABLATION_METHODS: tuple[str, ...] = ("only-positive", "no-cot", "ask", "random", "logprobs")
+PAPER_HM3D: dict[str, dict[str, float]] = {name: m.paper_hm3d for name, m in METHODS.items() if m.paper_hm3d}
+# the reports' tables: the paper's table 1 (with the oracles) and its ablations (table 2)
+TABLE1_METHODS: tuple[str, ...] = (*(name for name, m in METHODS.items() if m.table == "main"), *ORACLES)
+ABLATION_METHODS: tuple[str, ...] = tuple(name for name, m in METHODS.items() if m.table == "ablation")

@@ -23,12 +23,19 @@ from typing import Any, Iterator
 
 from tqdm import tqdm
 
-from shared.bus import open_session
-from lab.methods import METHODS, ORACLE, ORACLES, method, scores_wait_env
-from shared.config import SimSettings
 from lab.episode_client import EpisodeRecorder, run_episode
-from shared.geometry import CameraModel
+from lab.methods import METHODS, ORACLE, ORACLES, method, scores_wait_env
 from lab.stack import REPO_ROOT, ROBOT_SERVICES, Stack, services_for
+from services.sim.worlds import (
+    WorldKind,
+    WorldRequestError,
+    load_world,
+    seeded,
+    world_kind,
+)
+from shared.bus import open_session
+from shared.config import SimSettings
+from shared.geometry import CameraModel
 
 log = logging.getLogger(__name__)
 
@@ -116,17 +123,22 @@ class EpisodeJob:
 
 def episode_jobs(world: str, episodes: int, seed: int, houses_dir: Path | None) -> list[EpisodeJob]:
     """The first `episodes` episodes in a stable order spread over the houses (round-robin)."""
-    if world == "procedural":
-        return [EpisodeJob("procedural", None, seed + i, 0) for i in range(episodes)]
+    kind = _world_kind(world)
+    if kind.houses is None:
+        return [EpisodeJob(world, None, seed + i, 0) for i in range(episodes)]
     if houses_dir is None or not houses_dir.is_dir():
         raise EvalError(f"--world {world} needs --houses DIR (got {houses_dir})")
-    if world == "gibson":
-        houses = sorted(p.stem for p in houses_dir.glob("*.npz"))
-    else:
-        houses = sorted(str(p.resolve()) for p in houses_dir.glob("*.json") if not p.name.endswith(".episodes.json"))
+    houses = kind.houses(houses_dir)
     if not houses:
-        raise EvalError(f"no {'*.npz' if world == 'gibson' else 'house *.json'} files in {houses_dir}")
+        raise EvalError(f"no {kind.house_files} files in {houses_dir}")
     return [EpisodeJob(world, houses[i % len(houses)], seed, i // len(houses)) for i in range(episodes)]
+
+
+def _world_kind(world: str) -> WorldKind:
+    try:
+        return world_kind(world)
+    except WorldRequestError as exc:
+        raise EvalError(str(exc)) from None
 
 
 class ResultsLog:
@@ -276,15 +288,13 @@ def _sim_camera(env: dict[str, str]) -> CameraModel:
 
 def _world_of(job: EpisodeJob, houses_dir: Path | None):
     # a Gibson or file world serves many episodes (round-robin): load it once, not once per episode
-    return _load_world_cached(job.world, job.house, job.seed if job.world == "procedural" else 0,
+    return _load_world_cached(job.world, job.house, job.seed if seeded(job.world) else 0,
                               houses_dir or Path("."))
 
 
 @functools.lru_cache(maxsize=32)
 def _load_world_cached(world: str, house: str | None, seed: int, houses_dir: Path):
-    from services.sim.catalog import load_world
-
-    return load_world(world, house, seed, houses_dir)[1]
+    return load_world(world, house, seed, houses_dir).world
 
 
 def _running_success(rows: list[dict[str, Any]]) -> str:

@@ -1,7 +1,7 @@
 """python -m services.llm"""
 
 from services.llm.service import LlmService
-from shared.config import LlmSettings
+from services.llm.settings import LlmSettings
 from shared.runner import service_main
 
 if __name__ == "__main__":

@@ -26,8 +26,10 @@ from services.llm.backends import OpenAIChatClient
 from services.llm.cache import AnswerCache
 from services.llm.embedded import EmbeddedLlamaServer, EmbeddedModelError
 from services.llm.prompts import ClusterDescription, describe_clusters
-from services.llm.scorer import NEEDS_CHAT_MODEL, VARIANTS, ClusterScorer, SamplingSettings, SetScores
-from shared.config import LlmSettings
+from services.llm.scorer import ClusterScorer
+from services.llm.scorers import scorer_row
+from services.llm.scorers.base import SamplingSettings, SetScores
+from services.llm.settings import LlmSettings
 from shared.embedding import checked_embedding_settings, load_embedding_scorer
 from shared.keys import ANY_ROBOT, LLM_USAGE, Stream
 from shared.messages import Clusters, ClusterScore, LlmUsage, LlmUsageQuery, Scores, decode, encode
@@ -65,7 +67,8 @@ class LlmService(ServiceShell):
 
     def __init__(self, settings: LlmSettings) -> None:
         self.settings = settings
-        self.embedding_settings = checked_embedding_settings() if settings.variant == "embedding" else None
+        uses_embedding = scorer_row(settings.variant).needs == "embedding"
+        self.embedding_settings = checked_embedding_settings() if uses_embedding else None
         self.robots: dict[str, _RobotQueue] = {}
         self.embedded: EmbeddedLlamaServer | None = None
         self.client: OpenAIChatClient | None = None
@@ -91,13 +94,13 @@ class LlmService(ServiceShell):
         self.set_seconds = Histogram("lfg_llm_set_seconds", "Time to score one cluster set",
                                      buckets=(0.01, 0.1, 0.5, 1, 2, 5, 10, 20, 60, 120), registry=r)
         self.in_flight = Gauge("lfg_llm_sets_in_flight", "Cluster sets being scored now", registry=r)
-        kind = VARIANTS[s.variant].kind
+        needs = scorer_row(s.variant).needs
         embedder = None
-        if kind == "embedding":
+        if needs == "embedding":
             embedder = load_embedding_scorer(self.embedding_settings)
             model_name = embedder.model_name
         else:
-            model_name = self._start_backend(r) if kind in NEEDS_CHAT_MODEL else "none"
+            model_name = self._start_backend(r) if needs == "chat" else "none"
         self.cache = AnswerCache(s.cache_path)
         self.scorer = ClusterScorer(
             s.variant, self.client, model_name,

@@ -22,18 +22,35 @@ import numpy as np
 from fastapi import APIRouter
 from prometheus_client import Counter, Histogram
 
-from services.sim.episodes import EpisodeTruth, check_episode, generate_episode, soft_spl, spl
-from services.sim.catalog import WorldRequestError, load_world
+from services.sim.episodes import (
+    EpisodeTruth,
+    check_episode,
+    generate_episode,
+    soft_spl,
+    spl,
+)
 from services.sim.house import EpisodeSpec
 from services.sim.motion import step_pose
 from services.sim.render import Renderer
 from services.sim.world import World
+from services.sim.worlds import WorldRequestError, load_world, seeded
 from shared.actions import Action
 from shared.config import SimSettings
 from shared.geometry import Pose2D
 from shared.keys import EPISODE_CONTROL, Stream
-from shared.messages import (ActionCommand, CameraInfo, DecodeError, EpisodeRequest, EpisodeResult,
-                             EpisodeStarted, Frame, Task, WirePose, decode, encode)
+from shared.messages import (
+    ActionCommand,
+    CameraInfo,
+    DecodeError,
+    EpisodeRequest,
+    EpisodeResult,
+    EpisodeStarted,
+    Frame,
+    Task,
+    WirePose,
+    decode,
+    encode,
+)
 from shared.runner import ServiceContext, ServiceShell
 
 log = logging.getLogger(__name__)
@@ -105,7 +122,7 @@ class SimService(ServiceShell):
     # ------------------------------------------------------------------ worlds and episodes
 
     def _load_world(self, request: EpisodeRequest) -> tuple[str, World, list[EpisodeSpec]]:
-        key = (request.world, request.house, request.seed if request.world == "procedural" else None)
+        key = (request.world, request.house, request.seed if seeded(request.world) else None)
         if key in self.worlds:
             self.worlds.move_to_end(key)
             return self.worlds[key]
@@ -123,7 +140,7 @@ class SimService(ServiceShell):
         try:
             house_name, world, episodes = self._load_world(request)
             base_id = f"{house_name}-s{request.seed}-e{request.episode_index}"
-            if episodes and request.world != "procedural":
+            if episodes and not seeded(request.world):
                 if request.episode_index >= len(episodes):
                     raise EpisodeRequestError(f"{house_name} has {len(episodes)} episodes, asked for index "
                                               f"{request.episode_index}")

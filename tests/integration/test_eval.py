@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from lab.eval.run import ResultsLog, episode_jobs, parse_methods, run_eval
 from lab.eval.report import write_report
+from lab.eval.run import ResultsLog, episode_jobs, parse_methods, run_eval
 
 pytestmark = pytest.mark.integration
 
@@ -73,10 +73,10 @@ def test_the_score_audit_pairs_what_the_oracle_published_with_the_truth_it_came_
 def test_the_sim_asks_only_for_goals_its_camera_can_see(tmp_path):
     # a Gibson-format map: a 14 m corridor with a chair at its east end, and a bed bricked into the wall
     # beside it (0.4 m from the corridor's navigable floor, none around it), as 86 objects of the real maps are
-    from services.sim.catalog import load_world
     from services.sim.episodes import generate_episode
     from services.sim.gibson import gibson_categories
     from services.sim.service import episode_seed
+    from services.sim.worlds import load_world
 
     channel = {name: k for k, name in enumerate(gibson_categories(), start=1)}
     sem_map = np.zeros((16, 70, 300), dtype=np.uint8)

@@ -11,10 +11,17 @@ import pytest
 
 from services.llm.prompts import ClusterDescription
 from services.llm.scorer import ClusterScorer
+from services.llm.settings import LlmSettings
 from services.planner.service import PlannerService, combined_scores
-from shared.config import EmbeddingSettings, LlmSettings, PlannerSettings
-from shared.embedding import (EmbeddingModelError, EmbeddingScorer, check_model_dir, choice_probabilities,
-                              load_embedding_scorer, minilm_model_dir)
+from shared.config import EmbeddingSettings, PlannerSettings
+from shared.embedding import (
+    EmbeddingModelError,
+    EmbeddingScorer,
+    check_model_dir,
+    choice_probabilities,
+    load_embedding_scorer,
+    minilm_model_dir,
+)
 from shared.runner import ServiceStartError
 
 BATHROOM = ["bathtub", "sink"]

@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 
 from services.sim.gibson import (
-    FURNITURE_HEIGHT_M, SMALL_ITEM_OWN_HEIGHT_M, GibsonMapError, gibson_categories, habitat_rotation_to_yaw,
-    habitat_to_world, load_gibson_world,
+    FURNITURE_HEIGHT_M,
+    SMALL_ITEM_OWN_HEIGHT_M,
+    GibsonMapError,
+    gibson_categories,
+    habitat_rotation_to_yaw,
+    habitat_to_world,
+    load_gibson_world,
 )
 from services.sim.world import AGENT_RADIUS_M, FLOOR_ID, WALL_ID
 
@@ -156,7 +161,7 @@ def test_habitat_left_turn_is_a_counter_clockwise_yaw_change():
 def test_habitat_episodes_beside_a_map_are_placed_on_its_grid(tmp_path):
     import json
 
-    from services.sim.catalog import WorldRequestError, load_world
+    from services.sim.worlds import WorldRequestError, load_world
 
     write_sem_map(tmp_path / "Synthville.npz", synthetic_sem_map(), origin_cm=(-100.0, -200.0))
     episode = {"episode_id": "7", "start_position": [0.5, 0.1, 1.0], "object_category": "bed",

@@ -6,12 +6,14 @@ import asyncio
 
 import pytest
 
+from lab.scripted_llm import Script, ScriptedLLMServer
 from services.llm.backends import OpenAIChatClient
 from services.llm.cache import AnswerCache
 from services.llm.prompts import PromptError, describe_clusters
-from services.llm.scorer import VARIANTS, ClusterScorer, SamplingSettings
+from services.llm.scorer import ClusterScorer
+from services.llm.scorers import SCORERS
+from services.llm.scorers.base import SamplingSettings
 from shared.messages import ClusterInfo
-from lab.scripted_llm import Script, ScriptedLLMServer
 
 GOAL = "toilet"
 
@@ -176,7 +178,7 @@ def test_cache_answers_the_same_set_again_without_asking_even_after_a_restart(se
 
 
 def test_every_variant_of_the_paper_is_known():
-    assert set(VARIANTS) == {"lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding",
+    assert set(SCORERS) == {"lfg", "only-positive", "no-cot", "ask", "greedy", "random", "logprobs", "embedding",
                              "lfg-rotated"}
     with pytest.raises(ValueError, match="unknown variant"):
         ClusterScorer("oracle", None, "none")

@@ -6,7 +6,8 @@ import pytest
 from pydantic import ValidationError
 
 from lab.methods import METHODS, method
-from shared.config import LlmSettings, PlannerSettings
+from services.llm.settings import LlmSettings
+from shared.config import PlannerSettings
 
 
 def test_openai_backend_without_endpoint_is_refused_at_start(monkeypatch):

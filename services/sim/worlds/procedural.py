@@ -1,0 +1,14 @@
+"""Generated houses: the seed makes the house (services/sim/generator.py); episodes come from the seed too."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from services.sim.generator import generate_house
+from services.sim.world import world_from_house
+from services.sim.worlds.base import LoadedWorld
+
+
+def load(house: str | None, seed: int, data_dir: Path) -> LoadedWorld:
+    generated = generate_house(seed)
+    return LoadedWorld(generated.name, world_from_house(generated), [])
