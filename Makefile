@@ -34,6 +34,7 @@ demo: $(STAMP)
 		--plot runs/demo/episode.png
 
 test: $(STAMP)
+	$(PY) -m ruff check .
 	$(PY) -m pytest -q
 
 test-slow: $(STAMP)

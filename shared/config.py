@@ -13,7 +13,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from shared.geometry import CameraModel
+from shared.geometry import FORWARD_STEP_M, ROBOT_RADIUS_M, TURN_DEG, CameraModel
 from shared.keys import validate_chunk
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -25,6 +25,7 @@ EXIT_PORT_IN_USE = 75
 # ground-truth oracle gained nothing over FBE on the Gibson episodes that began under 5 m away
 # (68 of 100), and 13 points of success on the others: near starts leave no search to guide.
 EPISODE_GEODESIC_RANGE_M = (5.0, 30.0)
+_CAMERA = CameraModel()  # the Habitat ObjectNav camera
 
 
 class ServiceSettings(BaseSettings):
@@ -71,14 +72,14 @@ class SimSettings(ServiceSettings):
 
     http_port: int = Field(DEFAULT_PORTS["sim"], ge=0, le=65535)
     gibson_dir: Path = Field(Path("../shared/data/gibson-semmap"), description="folder of <Scene>.npz maps")
-    frame_width_px: int = Field(160, ge=16, le=1280)
-    frame_height_px: int = Field(120, ge=12, le=960)
-    hfov_deg: float = Field(79.0, gt=10, lt=170)
-    camera_height_m: float = Field(0.88, gt=0)
-    min_depth_m: float = Field(0.5, ge=0)
-    max_depth_m: float = Field(5.0, gt=0)
-    forward_step_m: float = Field(0.25, gt=0)
-    turn_deg: float = Field(30.0, gt=0, le=180)
+    frame_width_px: int = Field(_CAMERA.width_px, ge=16, le=1280)
+    frame_height_px: int = Field(_CAMERA.height_px, ge=12, le=960)
+    hfov_deg: float = Field(_CAMERA.hfov_deg, gt=10, lt=170)
+    camera_height_m: float = Field(_CAMERA.height_m, gt=0)
+    min_depth_m: float = Field(_CAMERA.min_depth_m, ge=0)
+    max_depth_m: float = Field(_CAMERA.max_depth_m, gt=0)
+    forward_step_m: float = Field(FORWARD_STEP_M, gt=0)
+    turn_deg: float = Field(TURN_DEG, gt=0, le=180)
     mode: Literal["lockstep", "realtime"] = "lockstep"
     realtime_rate_hz: float = Field(10.0, gt=0, le=200)
     action_timeout_s: float = Field(5.0, gt=0, description="lockstep: resend the frame if no action came")
@@ -152,7 +153,7 @@ class PlannerSettings(ServiceSettings):
     w_pos: float = 300.0
     w_neg: float = 150.0
     delta_m: float = Field(2.0, ge=0, description="language influence threshold")
-    robot_radius_m: float = Field(0.18, gt=0)
+    robot_radius_m: float = Field(ROBOT_RADIUS_M, gt=0)
     inflation_margin_m: float = Field(0.05, ge=0)
     path_clearance_weight: float = Field(2.0, ge=0, description="extra cost per metre next to obstacles "
                                          "(fading to 0 over path_clearance_band_m): paths keep off walls")
@@ -162,7 +163,7 @@ class PlannerSettings(ServiceSettings):
     stop_distance_m: float = Field(0.7, gt=0, description="STOP this close to a mapped goal object")
     collision_min_progress_m: float = Field(0.2, ge=0)
     target_reached_m: float = Field(0.5, gt=0, description="a frontier target this close is done with")
-    turn_deg: float = Field(30.0, gt=0, le=180, description="the robot's turn step (a full turn = 360/turn_deg)")
+    turn_deg: float = Field(TURN_DEG, gt=0, le=180, description="the robot's turn step (a full turn = 360/turn_deg)")
     inputs_wait_s: float = Field(2.0, ge=0, description="how long a step waits for all map messages")
     scores_wait_s: float = Field(0.0, ge=0, description="lockstep: how long a step waits for the scores of a "
                                  "new cluster set (0: never wait, as on the robot)")

@@ -16,6 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 
+# The robot of the Habitat ObjectNav 2022 setup (docs/simulator.md, "The robot"), every service's default
+ROBOT_RADIUS_M = 0.18  # the agent's cylinder
+FORWARD_STEP_M = 0.25  # MOVE_FORWARD
+TURN_DEG = 30.0  # TURN_LEFT, TURN_RIGHT
+
 # Occupancy cell codes: the uint8 wire format of the map grid (mapping writes them, the planner reads them).
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 
