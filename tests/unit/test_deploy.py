@@ -6,8 +6,7 @@ import pytest
 import yaml
 import zenoh
 
-from shared import config as settings_module
-from shared.config import DEFAULT_PORTS
+from shared.config import DEFAULT_PORTS, ServiceSettings
 
 ROOT = Path(__file__).resolve().parents[2]
 SERVICES = sorted(p.name for p in (ROOT / "services").iterdir() if (p / "__main__.py").is_file())
@@ -19,11 +18,13 @@ def compose() -> dict:
 
 
 def _known_env_names() -> set[str]:
+    """Every setting of every service: the settings classes of shared.config and of the services' own modules."""
+    import services.llm.settings  # noqa: F401 (the llm service's settings live beside its scorer table)
+
     names = set()
-    for cls in vars(settings_module).values():
-        if isinstance(cls, type) and issubclass(cls, settings_module._Settings) and cls is not settings_module._Settings:
-            prefix = cls.model_config.get("env_prefix", "")
-            names |= {f"{prefix}{field}".upper() for field in cls.model_fields}
+    for cls in ServiceSettings.__subclasses__():
+        prefix = cls.model_config.get("env_prefix", "")
+        names |= {f"{prefix}{field}".upper() for field in cls.model_fields}
     return names
 
 
