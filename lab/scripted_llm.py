@@ -121,7 +121,7 @@ class ScriptedLLMServer:
         if self._httpd is not None:
             return self
         self._stopping.clear()
-        httpd = _QuietThreadingHTTPServer(("127.0.0.1", 0), _make_handler(self))
+        httpd = _QuietThreadingHTTPServer(("127.0.0.1", 0), self)
         httpd.daemon_threads = True
         self._httpd = httpd
         self._thread = threading.Thread(target=httpd.serve_forever, kwargs={"poll_interval": 0.05},
@@ -163,6 +163,12 @@ class ScriptedLLMServer:
 
 
 class _QuietThreadingHTTPServer(ThreadingHTTPServer):
+    """The HTTP server of one ScriptedLLMServer; its handlers reach the owner through ``self.server``."""
+
+    def __init__(self, address: tuple[str, int], owner: ScriptedLLMServer) -> None:
+        self.owner = owner
+        super().__init__(address, _ChatHandler)
+
     def handle_error(self, request: Any, client_address: Any) -> None:
         """Clients that hang up (timeouts, cancelled tasks) are normal here, not tracebacks."""
         if isinstance(sys.exc_info()[1], _CONNECTION_GONE + (TimeoutError,)):
@@ -170,62 +176,61 @@ class _QuietThreadingHTTPServer(ThreadingHTTPServer):
         super().handle_error(request, client_address)
 
 
-def _make_handler(owner: ScriptedLLMServer) -> type[BaseHTTPRequestHandler]:
-    class Handler(BaseHTTPRequestHandler):
-        protocol_version = "HTTP/1.1"
-        timeout = 10.0  # idle keep-alive connections must not pin threads forever
+class _ChatHandler(BaseHTTPRequestHandler):
+    protocol_version = "HTTP/1.1"
+    timeout = 10.0  # idle keep-alive connections must not pin threads forever
+    server: _QuietThreadingHTTPServer
 
-        def log_message(self, format: str, *args: Any) -> None:
-            pass
+    def log_message(self, format: str, *args: Any) -> None:
+        pass
 
-        def do_GET(self) -> None:
-            if self.path.rstrip("/") in ("/health", "/v1/health"):
-                self._send_json(200, {"status": "ok"})
-            elif self.path.rstrip("/") == "/v1/models":
-                self._send_json(200, {"object": "list", "data": [{"id": MODEL_ID, "object": "model"}]})
-            else:
-                self._send_json(404, _error_body(404, f"no route for GET {self.path}"))
+    def do_GET(self) -> None:
+        if self.path.rstrip("/") in ("/health", "/v1/health"):
+            self._send_json(200, {"status": "ok"})
+        elif self.path.rstrip("/") == "/v1/models":
+            self._send_json(200, {"object": "list", "data": [{"id": MODEL_ID, "object": "model"}]})
+        else:
+            self._send_json(404, _error_body(404, f"no route for GET {self.path}"))
 
-        def do_POST(self) -> None:
-            length = int(self.headers.get("Content-Length") or 0)
-            raw = self.rfile.read(length) if length else b""
-            if self.path.rstrip("/") != "/v1/chat/completions":
-                self._send_json(404, _error_body(404, f"no route for POST {self.path}"))
-                return
-            try:
-                body = json.loads(raw)
-                if not isinstance(body, dict):
-                    raise ValueError("body is not a JSON object")
-            except ValueError as exc:
-                self._send_json(400, _error_body(400, f"invalid JSON body: {exc}"))
-                return
-            script = owner.script
-            index = owner._admit(body, {k.lower(): v for k, v in self.headers.items()})
-            try:
-                if script.delay_s > 0 and owner._stopping.wait(script.delay_s):
-                    self.close_connection = True
-                    return
-                status, payload, extra_headers = _scripted_response(body, script, index)
-            finally:
-                owner._release()
-            self._send(status, payload, extra_headers)
-
-        def _send_json(self, status: int, payload: dict[str, Any]) -> None:
-            self._send(status, json.dumps(payload).encode(), {})
-
-        def _send(self, status: int, payload: bytes, extra_headers: dict[str, str]) -> None:
-            try:
-                self.send_response(status)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(payload)))
-                for name, value in extra_headers.items():
-                    self.send_header(name, value)
-                self.end_headers()
-                self.wfile.write(payload)
-            except _CONNECTION_GONE:
+    def do_POST(self) -> None:
+        length = int(self.headers.get("Content-Length") or 0)
+        raw = self.rfile.read(length) if length else b""
+        if self.path.rstrip("/") != "/v1/chat/completions":
+            self._send_json(404, _error_body(404, f"no route for POST {self.path}"))
+            return
+        try:
+            body = json.loads(raw)
+            if not isinstance(body, dict):
+                raise ValueError("body is not a JSON object")
+        except ValueError as exc:
+            self._send_json(400, _error_body(400, f"invalid JSON body: {exc}"))
+            return
+        owner = self.server.owner
+        script = owner.script
+        index = owner._admit(body, {k.lower(): v for k, v in self.headers.items()})
+        try:
+            if script.delay_s > 0 and owner._stopping.wait(script.delay_s):
                 self.close_connection = True
+                return
+            status, payload, extra_headers = _scripted_response(body, script, index)
+        finally:
+            owner._release()
+        self._send(status, payload, extra_headers)
 
-    return Handler
+    def _send_json(self, status: int, payload: dict[str, Any]) -> None:
+        self._send(status, json.dumps(payload).encode(), {})
+
+    def _send(self, status: int, payload: bytes, extra_headers: dict[str, str]) -> None:
+        try:
+            self.send_response(status)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(payload)))
+            for name, value in extra_headers.items():
+                self.send_header(name, value)
+            self.end_headers()
+            self.wfile.write(payload)
+        except _CONNECTION_GONE:
+            self.close_connection = True
 
 
 def _error_body(status: int, message: str) -> dict[str, Any]:

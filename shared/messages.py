@@ -1,147 +1,33 @@
-"""Message contracts of the bus, defined once (DESIGN section 3).
+"""Message contracts of the bus, defined once (DESIGN section 3): the parts messages are made of, the
+messages, and the type each stream carries.
 
-Every payload is a msgpack map: an envelope (``kind``, ``schema_version``, ``robot_id``, ``seq``,
-``stamp_s``) plus the message's fields. Numpy arrays travel as ``{"dtype", "shape", "data"}`` and are
-checked against a per-field spec (dtype, rank, trailing dimensions, size limit). Decoding never
-raises anything but :class:`DecodeError`, whose ``reason`` is a short label used for counters.
+How they travel (msgpack envelope, arrays as (dtype, shape, bytes), validation on decode) is
+``shared/wire.py``.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import re
-from dataclasses import dataclass
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal
 
-import msgpack
 import numpy as np
-from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    PlainSerializer,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import Field, field_validator, model_validator
 
 from shared.actions import Action
 from shared.geometry import CameraModel, GridSpec, Pose2D
-from shared.keys import validate_chunk
+from shared.wire import MB, EpisodeId, Fraction, Label, Message, Metres, NonNegInt, WireArray, WireModel
 
-SCHEMA_VERSION = 1
-SUPPORTED_SCHEMA_VERSIONS = frozenset({SCHEMA_VERSION})
-MAX_MESSAGE_BYTES = 16 * 1024 * 1024
-MAX_LABEL_CHARS = 48
-_LABEL = re.compile(r"^[a-z0-9][a-z0-9 _\-]*$")
-
-
-class DecodeError(ValueError):
-    """A payload that does not fit its contract; ``reason`` labels the counter it is counted under."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
-        self.detail = detail
-
-
-# ----------------------------------------------------------------------------------------------
-# Field types
-
-
-@dataclass(frozen=True)
-class ArraySpec:
-    dtype: str
-    ndim: int
-    max_bytes: int
-    trailing: tuple[int, ...] = ()
-
-    def check(self, value: Any) -> np.ndarray:
-        if isinstance(value, np.ndarray):
-            array = value
-        elif isinstance(value, dict):
-            array = self._from_wire(value)
-        else:
-            raise ValueError(f"expected an array map, got {type(value).__name__}")
-        if array.dtype != np.dtype(self.dtype):
-            raise ValueError(f"dtype {array.dtype} where {self.dtype} is required")
-        if array.ndim != self.ndim:
-            raise ValueError(f"rank {array.ndim} where {self.ndim} is required")
-        if self.trailing and tuple(array.shape[-len(self.trailing):]) != self.trailing:
-            raise ValueError(f"shape {array.shape} must end in {self.trailing}")
-        if array.nbytes > self.max_bytes:
-            raise ValueError(f"{array.nbytes} bytes exceeds the limit of {self.max_bytes}")
-        if array.dtype.kind == "f" and not np.isfinite(array).all():
-            raise ValueError("array holds NaN or infinite values")
-        return array
-
-    def _from_wire(self, value: dict) -> np.ndarray:
-        if set(value) != {"dtype", "shape", "data"}:
-            raise ValueError("array map needs exactly dtype, shape and data")
-        dtype, shape, data = value["dtype"], value["shape"], value["data"]
-        if dtype != self.dtype:
-            raise ValueError(f"dtype {dtype!r} where {self.dtype} is required")
-        if not isinstance(shape, (list, tuple)) or not all(isinstance(n, int) and n >= 0 for n in shape):
-            raise ValueError(f"bad shape {shape!r}")
-        if not isinstance(data, bytes):
-            raise ValueError("array data must be bytes")
-        expected = math.prod(shape) * np.dtype(dtype).itemsize
-        if expected > self.max_bytes:
-            raise ValueError(f"{expected} bytes exceeds the limit of {self.max_bytes}")
-        if len(data) != expected:
-            raise ValueError(f"shape {tuple(shape)} needs {expected} bytes, got {len(data)}")
-        return np.frombuffer(data, dtype=np.dtype(dtype)).reshape(shape)
-
-
-def _array_to_wire(array: np.ndarray) -> dict:
-    array = np.ascontiguousarray(array)
-    return {"dtype": array.dtype.name, "shape": list(array.shape), "data": array.tobytes()}
-
-
-def WireArray(dtype: str, ndim: int, max_bytes: int, trailing: tuple[int, ...] = ()) -> Any:
-    """A numpy field validated against an :class:`ArraySpec` and sent as (dtype, shape, bytes)."""
-    spec = ArraySpec(dtype, ndim, max_bytes, trailing)
-    return Annotated[np.ndarray, BeforeValidator(spec.check), PlainSerializer(_array_to_wire)]
-
-
-def _check_label(value: Any) -> str:
-    if not isinstance(value, str):
-        raise ValueError("label must be a string")
-    if not 0 < len(value) <= MAX_LABEL_CHARS or not _LABEL.match(value):
-        raise ValueError(f"label {value[:60]!r} is not a lower-case name of at most {MAX_LABEL_CHARS} chars")
-    return value
-
-
-def _check_robot(value: Any) -> str:
-    if not isinstance(value, str):
-        raise ValueError("robot id must be a string")
-    validate_chunk(value, "robot id")
-    return value
-
-
-Label = Annotated[str, BeforeValidator(_check_label)]
-RobotId = Annotated[str, BeforeValidator(_check_robot)]
-EpisodeId = Annotated[str, Field(min_length=1, max_length=128)]
-NonNegInt = Annotated[int, Field(ge=0)]
-Metres = Annotated[float, Field(ge=-1e5, le=1e5)]
-Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
-
-_MB = 1024 * 1024
-
-
-class _Model(BaseModel):
-    # strict: an untrusted payload is not coerced ("3" is not an int); NaN and inf are refused.
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=False,
-                              arbitrary_types_allowed=True)
-
+# Services take the codec from here with the message types; `name as name` says it is imported for them.
+from shared.wire import DecodeError as DecodeError
+from shared.wire import decode as decode
+from shared.wire import encode as encode
 
 # ----------------------------------------------------------------------------------------------
 # Parts
 
 
-class WirePose(_Model):
+class WirePose(WireModel):
     x_m: Metres
     y_m: Metres
     yaw_rad: Annotated[float, Field(ge=-4 * math.pi, le=4 * math.pi)]
@@ -154,7 +40,7 @@ class WirePose(_Model):
         return Pose2D(self.x_m, self.y_m, self.yaw_rad)
 
 
-class CameraInfo(_Model):
+class CameraInfo(WireModel):
     width_px: Annotated[int, Field(ge=8, le=1280)]
     height_px: Annotated[int, Field(ge=8, le=960)]
     hfov_deg: Annotated[float, Field(gt=1.0, lt=179.0)]
@@ -171,7 +57,7 @@ class CameraInfo(_Model):
         return CameraModel(**self.model_dump())
 
 
-class GridInfo(_Model):
+class GridInfo(WireModel):
     origin_x_m: Metres
     origin_y_m: Metres
     cell_m: Annotated[float, Field(gt=0.005, le=1.0)]
@@ -187,7 +73,7 @@ class GridInfo(_Model):
         return GridSpec(**self.model_dump())
 
 
-class Detection(_Model):
+class Detection(WireModel):
     label: Label
     box_xyxy: Annotated[list[NonNegInt], Field(min_length=4, max_length=4)]  # x0, y0, x1, y1 inclusive
     mask_px: NonNegInt
@@ -197,7 +83,7 @@ class Detection(_Model):
     confidence: Fraction
 
 
-class FrontierInfo(_Model):
+class FrontierInfo(WireModel):
     id: NonNegInt
     centroid_x_m: Metres
     centroid_y_m: Metres
@@ -205,7 +91,7 @@ class FrontierInfo(_Model):
     cells: WireArray("int32", 2, 64 * 1024, trailing=(2,))  # (row, col) in the map grid
 
 
-class ClusterInfo(_Model):
+class ClusterInfo(WireModel):
     id: NonNegInt
     key: Annotated[str, Field(min_length=1, max_length=2048)]
     labels: Annotated[list[Label], Field(min_length=1, max_length=32)]
@@ -214,7 +100,7 @@ class ClusterInfo(_Model):
     instance_count: Annotated[int, Field(ge=1)]
 
 
-class InstanceInfo(_Model):
+class InstanceInfo(WireModel):
     id: NonNegInt
     label: Label
     x_m: Metres
@@ -222,7 +108,7 @@ class InstanceInfo(_Model):
     sightings: Annotated[int, Field(ge=1)]
 
 
-class ClusterScore(_Model):
+class ClusterScore(WireModel):
     key: Annotated[str, Field(min_length=1, max_length=2048)]
     pos: Fraction
     neg: Fraction
@@ -230,22 +116,6 @@ class ClusterScore(_Model):
 
 # ----------------------------------------------------------------------------------------------
 # Messages
-
-
-class Message(_Model):
-    kind: ClassVar[str]
-    schema_version: int = SCHEMA_VERSION
-    robot_id: RobotId
-    seq: NonNegInt
-    stamp_s: Annotated[float, Field(ge=0.0)]
-
-    @field_validator("schema_version")
-    @classmethod
-    def _known_schema(cls, value: int) -> int:
-        if value not in SUPPORTED_SCHEMA_VERSIONS:
-            raise ValueError(f"unknown schema version {value}")
-        return value
-
 
 class Frame(Message):
     """One egocentric observation of the robot (sim or a real robot bridge)."""
@@ -256,9 +126,9 @@ class Frame(Message):
     step: NonNegInt
     pose: WirePose
     camera: CameraInfo
-    rgb: WireArray("uint8", 3, 8 * _MB, trailing=(3,))
-    depth: WireArray("float32", 2, 8 * _MB)
-    semantic: WireArray("int32", 2, 8 * _MB)
+    rgb: WireArray("uint8", 3, 8 * MB, trailing=(3,))
+    depth: WireArray("float32", 2, 8 * MB)
+    semantic: WireArray("int32", 2, 8 * MB)
     instance_labels: Annotated[dict[int, Label], Field(max_length=4096)]
 
     @model_validator(mode="after")
@@ -299,7 +169,7 @@ class MapGrid(Message):
     grid: GridInfo
     window_row: NonNegInt
     window_col: NonNegInt
-    occupancy: WireArray("uint8", 2, 16 * _MB)
+    occupancy: WireArray("uint8", 2, 16 * MB)
     without_detections: bool = False  # mapped once its detections had waited too long: timing shaped the map
 
     @model_validator(mode="after")
@@ -327,9 +197,9 @@ class MapSnapshot(Message):
     grid: GridInfo
     window_row: NonNegInt
     window_col: NonNegInt
-    occupancy_png: Annotated[bytes, Field(max_length=8 * _MB)]
+    occupancy_png: Annotated[bytes, Field(max_length=8 * MB)]
     semantic_labels: Annotated[list[Label], Field(max_length=256)]
-    semantic_png: Annotated[bytes, Field(max_length=8 * _MB)]  # 16-bit PNG of label index + 1, 0 = none
+    semantic_png: Annotated[bytes, Field(max_length=8 * MB)]  # 16-bit PNG of label index + 1, 0 = none
     instances: Annotated[list[InstanceInfo], Field(max_length=4096)]
 
 
@@ -497,42 +367,6 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
                 ActionCommand, Subgoal, EpisodeStatus, EpisodeResult, EpisodeRequest, EpisodeStarted,
                 LlmUsageQuery, LlmUsage)
 }
-
-M = TypeVar("M", bound=Message)
-
-
-def encode(message: Message) -> bytes:
-    body = message.model_dump(mode="python")
-    body["kind"] = message.kind
-    if "action" in body:
-        body["action"] = int(body["action"])
-    return msgpack.packb(body, use_bin_type=True)
-
-
-def decode(payload: bytes, expected: type[M], max_bytes: int = MAX_MESSAGE_BYTES) -> M:
-    """Parse and validate a payload as ``expected``; raises DecodeError, never anything else."""
-    if len(payload) > max_bytes:
-        raise DecodeError("too_large", f"{len(payload)} bytes > {max_bytes}")
-    try:
-        body = msgpack.unpackb(payload, raw=False, strict_map_key=False, max_bin_len=max_bytes,
-                               max_str_len=1 * _MB, max_array_len=100_000, max_map_len=100_000)
-    except Exception as exc:  # msgpack raises several unrelated types for corrupt input
-        raise DecodeError("not_msgpack", str(exc)[:200]) from None
-    if not isinstance(body, dict):
-        raise DecodeError("not_a_map", f"payload is a {type(body).__name__}")
-    kind = body.pop("kind", None)
-    if kind != expected.kind:
-        raise DecodeError("wrong_kind", f"kind {kind!r} where {expected.kind!r} is expected")
-    if body.get("schema_version") not in SUPPORTED_SCHEMA_VERSIONS:
-        raise DecodeError("unknown_schema", f"schema version {body.get('schema_version')!r}")
-    try:
-        return expected.model_validate(body)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first.get("loc", ()))
-        raise DecodeError("invalid", f"{where}: {first.get('msg')}") from None
-    except (ValueError, TypeError) as exc:
-        raise DecodeError("invalid", str(exc)[:200]) from None
 
 
 def stream_types() -> dict:

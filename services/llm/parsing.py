@@ -188,19 +188,14 @@ def yes_probability(top_logprobs: Sequence[Mapping[str, Any]]) -> float | None:
     yes_logprobs: list[float] = []
     no_logprobs: list[float] = []
     for candidate in top_logprobs or ():
-        if not isinstance(candidate, Mapping):
+        read = _word_and_logprob(candidate)
+        if read is None:
             continue
-        token, logprob = candidate.get("token"), candidate.get("logprob")
-        if not isinstance(token, str) or isinstance(logprob, bool) or not isinstance(logprob, (int, float)):
-            continue
-        if not math.isfinite(logprob):
-            continue
-        word = _token_word(token)
-        # A log-probability a hair above 0 is rounding; clamping keeps exp() in range.
+        word, logprob = read
         if word == "yes":
-            yes_logprobs.append(min(float(logprob), 0.0))
+            yes_logprobs.append(logprob)
         elif word == "no":
-            no_logprobs.append(min(float(logprob), 0.0))
+            no_logprobs.append(logprob)
     if not yes_logprobs and not no_logprobs:
         return None
     if not no_logprobs:
@@ -213,6 +208,19 @@ def yes_probability(top_logprobs: Sequence[Mapping[str, Any]]) -> float | None:
         return 1.0 / (1.0 + math.exp(-margin))
     odds = math.exp(margin)
     return odds / (1.0 + odds)
+
+
+def _word_and_logprob(candidate: Any) -> tuple[str, float] | None:
+    """The lower-cased word and log-probability of one top-logprobs candidate, None if it is malformed."""
+    if not isinstance(candidate, Mapping):
+        return None
+    token, logprob = candidate.get("token"), candidate.get("logprob")
+    if not isinstance(token, str) or isinstance(logprob, bool) or not isinstance(logprob, (int, float)):
+        return None
+    if not math.isfinite(logprob):
+        return None
+    # A log-probability a hair above 0 is rounding; clamping keeps exp() in range.
+    return _token_word(token), min(float(logprob), 0.0)
 
 
 def _log_sum_exp(values: Sequence[float]) -> float:

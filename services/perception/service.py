@@ -32,7 +32,7 @@ def detector_from_settings(settings: PerceptionSettings) -> Detector:
     if noisy:
         noise = {"miss_prob": settings.noise_miss_prob, "false_label_prob": settings.noise_false_label_prob,
                  "jitter_m": settings.noise_jitter_m, "seed": settings.noise_seed,
-                 "labels": tuple(l.strip() for l in settings.noise_labels.split(",") if l.strip())}
+                 "labels": tuple(label.strip() for label in settings.noise_labels.split(",") if label.strip())}
     return build_detector(settings.detector, noise=noise, **options)
 
 

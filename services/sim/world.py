@@ -61,6 +61,13 @@ class World:
     wall_height_m: float = WALL_HEIGHT_M
 
     def __post_init__(self) -> None:
+        self._check_arrays()
+        self._check_instances()
+        if np.any(self.navigable & (self.surface != FLOOR_ID)):
+            raise WorldError(f"world {self.name!r}: navigable cells must be open floor")
+
+    def _check_arrays(self) -> None:
+        """Every array has the grid's shape and its documented dtype."""
         shape = self.grid.shape
         for label, array in (("surface", self.surface), ("navigable", self.navigable),
                              ("room_of_cell", self.room_of_cell)):
@@ -72,6 +79,9 @@ class World:
             raise WorldError(f"world {self.name!r}: navigable must be bool, got {self.navigable.dtype}")
         if self.room_of_cell.dtype != np.int16:
             raise WorldError(f"world {self.name!r}: room_of_cell must be int16, got {self.room_of_cell.dtype}")
+
+    def _check_instances(self) -> None:
+        """Surface values are walls, floor or listed instances, each keyed by its id and with a height."""
         if self.surface.size and int(self.surface.min()) < WALL_ID:
             raise WorldError(f"world {self.name!r}: surface values below WALL_ID={WALL_ID}")
         unknown = set(np.unique(self.surface[self.surface > FLOOR_ID]).tolist()) - set(self.instances)
@@ -82,8 +92,6 @@ class World:
                 raise WorldError(f"world {self.name!r}: instance key {key} does not match object id {obj.id}")
             if not obj.height_m > 0.0:
                 raise WorldError(f"world {self.name!r}: instance {key} ({obj.category}) has height {obj.height_m}")
-        if np.any(self.navigable & (self.surface != FLOOR_ID)):
-            raise WorldError(f"world {self.name!r}: navigable cells must be open floor")
 
     def category_mask(self, category: str) -> np.ndarray:
         """Cells covered by any instance of `category` (all False if there is none)."""

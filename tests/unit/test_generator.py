@@ -10,9 +10,10 @@ import pytest
 from scipy import ndimage
 
 from services.sim.generator import GOAL_CATEGORIES, GeneratorParams, generate_house
-from services.sim.house import House, house_to_dict, points_in_polygon, validate_house
-from services.sim.house import wall_segments
+from services.sim.house import House, house_to_dict, wall_segments
+from services.sim.house_checks import validate_house
 from services.sim.house_plot import draw_house
+from services.sim.polygons import points_in_polygon
 
 SEEDS = range(30)
 ROBOT_RADIUS_M = 0.18

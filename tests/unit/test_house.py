@@ -13,10 +13,8 @@ from services.sim.generator import generate_house
 from services.sim.house import (
     HOUSE_FORMAT,
     Door,
-    EpisodeFormatError,
     EpisodeSpec,
     House,
-    HouseFormatError,
     HouseObject,
     Room,
     episodes_path_for,
@@ -24,14 +22,11 @@ from services.sim.house import (
     house_to_dict,
     load_episodes,
     load_house,
-    oriented_rectangle,
-    points_in_polygon,
-    polygon_self_intersections,
     save_episodes,
     save_house,
-    segment_on_outline,
-    validate_house,
 )
+from services.sim.house_checks import EpisodeFormatError, HouseFormatError, validate_house
+from services.sim.polygons import oriented_rectangle, points_in_polygon, polygon_self_intersections, segment_on_outline
 
 
 def two_room_house() -> House:

@@ -1,0 +1,132 @@
+"""What every detector shares: the frame it sees, the located detection it returns, its errors, and
+locating pixels in the world.
+
+Every detection is located in the world from depth through ``CameraModel.backproject`` so that
+perception and mapping share one camera geometry (``shared/geometry.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from shared.geometry import CameraModel, Pose2D
+
+
+class FrameError(ValueError):
+    """A frame whose arrays do not fit each other or the camera."""
+
+
+class DetectorConfigError(ValueError):
+    """Detector settings out of range or unknown."""
+
+
+class DetectorLoadError(RuntimeError):
+    """A detector model file that is missing or cannot be loaded."""
+
+
+class DetectorOutputError(ValueError):
+    """A detector model whose output does not follow the documented contract."""
+
+
+@dataclass(frozen=True)
+class FrameView:
+    """What a detector sees of one sensor frame (the service shell builds it from the wire message).
+
+    ``depth`` is z-depth in metres (0 = no reading); ``semantic`` holds per-pixel instance ids
+    (0 = none) and ``instance_labels`` maps an instance id to its category.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    semantic: np.ndarray
+    instance_labels: Mapping[int, str]
+    pose: Pose2D
+    camera: CameraModel
+    frame_id: int
+
+    def __post_init__(self) -> None:
+        expected = (self.camera.height_px, self.camera.width_px)
+        if self.depth.ndim != 2 or self.depth.shape != expected:
+            raise FrameError(f"depth has shape {self.depth.shape}, camera expects {expected}")
+        if self.semantic.shape != expected:
+            raise FrameError(f"semantic has shape {self.semantic.shape}, camera expects {expected}")
+        if self.rgb.shape != (*expected, 3):
+            raise FrameError(f"rgb has shape {self.rgb.shape}, camera expects {(*expected, 3)}")
+        if self.rgb.dtype != np.uint8:
+            raise FrameError(f"rgb must be uint8, got {self.rgb.dtype}")
+        if not np.issubdtype(self.depth.dtype, np.floating):
+            raise FrameError(f"depth must be floating point metres, got {self.depth.dtype}")
+        if not np.issubdtype(self.semantic.dtype, np.integer):
+            raise FrameError(f"semantic must hold integer instance ids, got {self.semantic.dtype}")
+        instance_ids = self.instance_labels
+        if any(isinstance(key, bool) or not isinstance(key, (int, np.integer)) for key in instance_ids):
+            raise FrameError("instance_labels keys must be integer instance ids")
+        frame_id = self.frame_id
+        if isinstance(frame_id, bool) or not isinstance(frame_id, (int, np.integer)) or frame_id < 0:
+            # The noise generator is seeded with (seed, frame_id): it needs a non-negative integer.
+            raise FrameError(f"frame_id must be a non-negative integer, got {frame_id!r}")
+
+
+@dataclass(frozen=True)
+class DetectedObject:
+    """One object seen in one frame, located on the floor plane.
+
+    ``box_xyxy`` is inclusive pixel bounds (x0, y0, x1, y1); ``x_m, y_m`` is the world position of
+    the object's visible surface and ``depth_m`` the median z-depth of its pixels.
+    """
+
+    label: str
+    box_xyxy: tuple[int, int, int, int]
+    mask_px: int
+    x_m: float
+    y_m: float
+    depth_m: float
+    confidence: float
+
+
+class Detector(Protocol):
+    """Anything that turns a frame into located detections."""
+
+    def detect(self, frame: FrameView) -> list[DetectedObject]: ...
+
+
+def detection_sort_key(det: DetectedObject) -> tuple:
+    """The order detectors return detections in, so equal frames give equal lists."""
+    return (det.label, det.box_xyxy, -det.mask_px, det.x_m, det.y_m)
+
+
+def valid_depth(depth_m: np.ndarray, camera: CameraModel) -> np.ndarray:
+    """Readings inside the sensor's range: the same rule ``CameraModel.backproject`` applies."""
+    return (depth_m >= camera.min_depth_m) & (depth_m <= camera.max_depth_m)
+
+
+def locate_on_columns(
+    camera: CameraModel, pose: Pose2D, column_px: np.ndarray, depth_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """World (x, y) of points at z-depth ``depth_m`` seen at (fractional) pixel ``column_px``.
+
+    Reuses ``CameraModel.backproject`` on a strip image with one row per point (x, y do not depend
+    on the pixel row). A point's world position is linear in the column at fixed depth, so
+    interpolating between the two neighbouring integer columns is exact for half-pixel medians.
+    """
+    n = int(column_px.size)
+    if n == 0:
+        return np.empty(0), np.empty(0)
+    width = camera.width_px
+    column = np.clip(np.asarray(column_px, dtype=np.float64), 0.0, width - 1.0)
+    lo = np.floor(column).astype(np.int64)
+    hi = np.minimum(lo + 1, width - 1)
+    frac = column - lo
+    rows = np.arange(n)
+    strip = np.zeros((n, width), dtype=np.float64)
+    strip[rows, lo] = depth_m
+    strip[rows, hi] = depth_m
+    x, y, _ = dataclasses.replace(camera, height_px=n).backproject(strip, pose)
+    x_m = x[rows, lo] * (1.0 - frac) + x[rows, hi] * frac
+    y_m = y[rows, lo] * (1.0 - frac) + y[rows, hi] * frac
+    return x_m, y_m
