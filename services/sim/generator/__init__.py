@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.sim.floorplan import (
+from services.sim.generator.floorplan import (
     arrange_room_types,
     assign_room_types,
     door_edges,
@@ -35,10 +35,10 @@ from services.sim.floorplan import (
     room_layout,
     room_polygon,
 )
-from services.sim.furnish import RoomFurnisher
+from services.sim.generator.furnish import RoomFurnisher
+from services.sim.generator.recipes import EXTRA_ROOM_TYPES, REQUIRED_ROOM_TYPES, ROOM_RECIPES
 from services.sim.house import Door, House, HouseObject, Room
 from services.sim.house_checks import validate_house
-from services.sim.recipes import EXTRA_ROOM_TYPES, REQUIRED_ROOM_TYPES, ROOM_RECIPES
 
 GOAL_CATEGORIES = ("chair", "couch", "potted plant", "bed", "toilet", "tv")
 

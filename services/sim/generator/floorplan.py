@@ -14,9 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from services.sim.footprints import Box
-from services.sim.house import Door
-from services.sim.recipes import (
+from services.sim.generator.footprints import Box
+from services.sim.generator.recipes import (
     DOOR_COST_NOISE,
     DOOR_PAIR_PENALTY,
     DOOR_PASS_COST,
@@ -26,6 +25,7 @@ from services.sim.recipes import (
     ROOM_SIZE_RANK,
     ROOM_SIZE_RANK_NOISE,
 )
+from services.sim.house import Door
 
 if TYPE_CHECKING:  # the generator imports this module; its parameters are for annotations only
     from services.sim.generator import GeneratorParams

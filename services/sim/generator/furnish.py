@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import ndimage
 
-from services.sim.floorplan import TICK_M
-from services.sim.footprints import Box, Candidate, Placed, boxes_overlap, grow, union
-from services.sim.recipes import CHAIR_SIZE, FurnitureRule
+from services.sim.generator.floorplan import TICK_M
+from services.sim.generator.footprints import Box, Candidate, Placed, boxes_overlap, grow, union
+from services.sim.generator.recipes import CHAIR_SIZE, FurnitureRule
 from shared.geometry import wrap_angle
 
 if TYPE_CHECKING:  # the generator imports this module; its parameters are for annotations only
