@@ -326,7 +326,7 @@ class EpisodeRequest(Message):
     """Asks the sim to start an episode (a Zenoh query on `lfg/<robot>/sim/episode`)."""
 
     kind: ClassVar[str] = "episode_request"
-    world: Literal["procedural", "gibson", "file"]
+    world: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_-]{0,31}$")]  # a row of the sim's world table
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)]
     house: Annotated[str, Field(max_length=4096)] | None = None
     episode_index: NonNegInt = 0
