@@ -1,4 +1,4 @@
-"""The Habitat ObjectNav action set (DESIGN section 4)."""
+"""The Habitat ObjectNav action set (docs/simulator.md, "Actions and motion")."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Zenoh helpers: sessions that wait for the router, per-stream publishers, and the hand-off from
-Zenoh's callback threads to a service's own loop (DESIGN section 3)."""
+Zenoh's callback threads to a service's own loop (docs/architecture.md, "The bus")."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def open_session(endpoints: list[str], timeout_s: float = 60.0, extra_file: Path
 
 
 def open_router(listen: list[str]) -> zenoh.Session:
-    """A Python session in router mode is a real Zenoh router (DESIGN section 3)."""
+    """A Python session in router mode is a real Zenoh router (docs/architecture.md, "The bus")."""
     return zenoh.open(zenoh_config("router", listen=listen))
 
 

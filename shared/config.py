@@ -1,4 +1,4 @@
-"""Validated configuration: environment variables with defaults from the paper and DESIGN.
+"""Validated configuration: environment variables with defaults from the paper (docs/architecture.md, "Configuration").
 
 `BusSettings` (prefix ``LFG_``) is common to every service; each service has its own class with its
 own prefix (``LFG_SIM_``, ``LFG_MAPPING_``, ...). All are read once at start; a bad value stops the
@@ -21,9 +21,7 @@ DEFAULT_PORTS = {"sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, 
 # A service exits with this (EX_TEMPFAIL) when its REST port is taken: a stack that picked the port
 # itself may start it again on another
 EXIT_PORT_IN_USE = 75
-# Generated episodes start this far (geodesic metres) from the goal. With starts from 1.5 m, the
-# ground-truth oracle gained nothing over FBE on the Gibson episodes that began under 5 m away
-# (68 of 100), and 13 points of success on the others: near starts leave no search to guide.
+# Generated episodes start this far (geodesic metres) from the goal: near starts leave no search to guide.
 EPISODE_GEODESIC_RANGE_M = (5.0, 30.0)
 _CAMERA = CameraModel()  # the Habitat ObjectNav camera
 
@@ -66,7 +64,7 @@ class RouterSettings(ServiceSettings):
 
 
 class SimSettings(ServiceSettings):
-    """The simulated robot (DESIGN section 4: Habitat ObjectNav 2022 agent and sensors)."""
+    """The simulated robot (docs/simulator.md, "The robot": Habitat ObjectNav 2022 agent and sensors)."""
 
     model_config = SettingsConfigDict(env_prefix="LFG_SIM_", extra="ignore", frozen=True)
 
@@ -119,7 +117,7 @@ class PerceptionSettings(ServiceSettings):
 
 
 class MappingSettings(ServiceSettings):
-    """Mapping after SemExp (DESIGN section 5); clusters as in the paper's appendix."""
+    """Mapping after SemExp (docs/method.md, "Mapping"); clusters as in the paper's appendix."""
 
     model_config = SettingsConfigDict(env_prefix="LFG_MAPPING_", extra="ignore", frozen=True)
 
@@ -130,9 +128,8 @@ class MappingSettings(ServiceSettings):
     obstacle_max_height_m: float | None = Field(None, gt=0, description="default: the camera height")
     min_frontier_cells: int = Field(8, ge=1)
     merge_radius_m: float = Field(0.6, gt=0)
-    # The paper's 6 m suits real buildings; our eval (runs/eval/FINDINGS.md, "The cluster threshold") found the
-    # oracle best at 3 m on Gibson and better at 3 m than at 6 m in generated houses, whose 6 m clusters span
-    # rooms and mix their labels.
+    # The paper's 6 m suits real buildings; in houses of our size 6 m clusters span rooms and mix their labels
+    # (runs/eval/FINDINGS.md, "The cluster threshold").
     cluster_threshold_m: float = Field(3.0, gt=0)
     cluster_linkage: Literal["complete", "average", "single", "ward"] = "complete"
     min_goal_sightings: int = Field(1, ge=1)

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 # The robot of the Habitat ObjectNav 2022 setup (docs/simulator.md, "The robot"), every service's default
 ROBOT_RADIUS_M = 0.18  # the agent's cylinder
 FORWARD_STEP_M = 0.25  # MOVE_FORWARD

@@ -1,4 +1,5 @@
-"""Key expressions of the bus (DESIGN section 3), built by one function from a robot id and a stream."""
+"""Key expressions of the bus (docs/architecture.md, "Streams and keys"), built by one function from a robot id
+and a stream."""
 
 from __future__ import annotations
 

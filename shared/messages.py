@@ -1,5 +1,5 @@
-"""Message contracts of the bus, defined once (DESIGN section 3): the parts messages are made of, the
-messages, and the type each stream carries.
+"""Message contracts of the bus, defined once (docs/architecture.md, "Payload conventions"): the parts messages
+are made of, the messages, and the type each stream carries.
 
 How they travel (msgpack envelope, arrays as (dtype, shape, bytes), validation on decode) is
 ``shared/wire.py``.

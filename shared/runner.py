@@ -330,9 +330,9 @@ class ServiceRunner:
 
 def service_main(name: str, make_shell: Callable[[Any], ServiceShell], settings_type: type) -> None:
     """`python -m services.<name>`: read and validate settings, log as JSON, run until a signal."""
-    from shared.logs import configure_logging
-
     from pydantic import ValidationError
+
+    from shared.logs import configure_logging
 
     try:
         bus = BusSettings()

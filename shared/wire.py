@@ -1,4 +1,4 @@
-"""The wire encoding of bus messages, defined once (DESIGN section 3).
+"""The wire encoding of bus messages, defined once (docs/architecture.md, "Payload conventions").
 
 Every payload is a msgpack map: an envelope (``kind``, ``schema_version``, ``robot_id``, ``seq``,
 ``stamp_s``) plus the message's fields. Numpy arrays travel as ``{"dtype", "shape", "data"}`` and are

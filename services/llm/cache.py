@@ -1,4 +1,4 @@
-"""The answer cache: a house is not asked about twice (DESIGN section 7).
+"""The answer cache: a house is not asked about twice (docs/method.md, "Language model backends and the answer cache").
 
 Keyed by everything that decides an answer: the goal, the variant, the model, the prompt version,
 the sampling settings and the cluster descriptions in the order shown. SQLite in WAL mode, so a

@@ -13,7 +13,7 @@ from shared.config import DEFAULT_PORTS, ServiceSettings
 
 
 class LlmSettings(ServiceSettings):
-    """The LLM polling service (paper section 4; DESIGN section 7). The API key is read from
+    """The LLM polling service (paper section 4; docs/method.md, "Polling the language model"). The API key is read from
     ``LFG_LLM_API_KEY`` and is never logged or shown by /state."""
 
     model_config = SettingsConfigDict(env_prefix="LFG_LLM_", extra="ignore", frozen=True)

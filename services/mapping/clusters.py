@@ -43,7 +43,8 @@ class Cluster:
 
     @property
     def key(self) -> str:
-        """Canonical content of the cluster, used to match LLM scores to clusters (DESIGN section 6).
+        """Canonical content of the cluster, used to match LLM scores to clusters (docs/architecture.md,
+        "Lockstep and realtime").
 
         Two clusters with the same label set share a key (and hence scores): to the language
         model they are indistinguishable anyway.

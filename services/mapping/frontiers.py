@@ -1,4 +1,4 @@
-"""Frontiers of the occupancy grid (DESIGN section 5; the paper's getFrontier(obstacleMap)).
+"""Frontiers of the occupancy grid (docs/method.md, "Mapping"; the paper's getFrontier(obstacleMap)).
 
 A frontier cell is a FREE cell 4-adjacent to an UNKNOWN one. Frontier cells are grouped into
 8-connected frontiers, tiny groups (sensor noise, gaps between wall cells) are dropped, and

@@ -1,4 +1,4 @@
-"""Depth frames to a 2-D occupancy grid (DESIGN section 5, after SemExp / Gervet et al.).
+"""Depth frames to a 2-D occupancy grid (docs/method.md, "Mapping"; after SemExp / Gervet et al.).
 
 Every depth pixel is lifted to a world point (x, y, height above the floor). Points in the
 obstacle height band mark their cell OCCUPIED; the floor the camera saw between itself and the
@@ -37,11 +37,9 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from shared.geometry import FREE, OCCUPIED, UNKNOWN, CameraModel, GridSpec, Pose2D
+from shared.geometry import FREE, OCCUPIED, ROBOT_RADIUS_M, UNKNOWN, CameraModel, GridSpec, Pose2D
 
-
-AGENT_RADIUS_M = 0.18  # Habitat ObjectNav agent cylinder (DESIGN section 4)
-OBSTACLE_MIN_HEIGHT_M = 0.1  # DESIGN section 5: points above the floor noise
+OBSTACLE_MIN_HEIGHT_M = 0.1  # points above the floor noise
 MAX_WALL_GAP_M = 0.25  # obstacle points of neighbouring columns closer than this are one surface
 DEFAULT_GRID_SIZE_M = 40.0
 DEFAULT_CELL_M = 0.05  # 5 cm cells, as SemExp
@@ -212,12 +210,12 @@ class OccupancyGrid:
         camera: CameraModel,
         obstacle_min_height_m: float = OBSTACLE_MIN_HEIGHT_M,
         obstacle_max_height_m: float | None = None,
-        agent_radius_m: float = AGENT_RADIUS_M,
+        agent_radius_m: float = ROBOT_RADIUS_M,
         max_wall_gap_m: float = MAX_WALL_GAP_M,
     ) -> None:
         """Fuse one depth frame taken at ``pose``.
 
-        ``obstacle_max_height_m=None`` uses the camera height (DESIGN section 5: obstacles lie
+        ``obstacle_max_height_m=None`` uses the camera height (obstacles lie
         between about 0.1 m and the camera height; SemExp uses the agent height); points above
         it are overhangs the robot passes under. Points and free space outside the grid are
         ignored.
@@ -286,11 +284,13 @@ class OccupancyGrid:
         col_f = np.rint(((x_m - spec.origin_x_m) / spec.cell_m - 0.5) * scale).astype(np.int32)
         row_f = np.rint(((y_m - spec.origin_y_m) / spec.cell_m - 0.5) * scale).astype(np.int32)
         segments = np.stack(
-            (np.stack((col_f[joined], row_f[joined]), axis=1), np.stack((col_f[joined + 1], row_f[joined + 1]), axis=1)),
+            (np.stack((col_f[joined], row_f[joined]), axis=1),
+             np.stack((col_f[joined + 1], row_f[joined + 1]), axis=1)),
             axis=1,
         )  # [n, 2 end points, (col, row)]
         # Drawn straight into the grid (C-contiguous uint8); cv2 clips lines at the grid's edge.
-        cv2.polylines(self.cells, list(segments), False, OCCUPIED, thickness=1, lineType=cv2.LINE_8, shift=_FILL_SHIFT_BITS)
+        cv2.polylines(self.cells, list(segments), False, OCCUPIED, thickness=1, lineType=cv2.LINE_8,
+                      shift=_FILL_SHIFT_BITS)
 
     def _fill_scan(self, free_range_m: np.ndarray, pose: Pose2D, camera: CameraModel) -> None:
         """Fill the polygon camera -> per-column free end points as FREE, keeping OCCUPIED cells."""
@@ -366,7 +366,7 @@ class OccupancyGrid:
             self.cells[row_c, col_c] = FREE  # the robot's own cell, even for a tiny radius
 
     def mark_occupied(self, rows: Any, cols: Any) -> None:
-        """Mark cells OCCUPIED (collision recovery, DESIGN section 5); cells off the grid are ignored.
+        """Mark cells OCCUPIED (docs/method.md, "Collision recovery"); cells off the grid are ignored.
 
         Cells within the agent radius of a later pose are cleared again by integrate(), so mark
         the cells ahead of the robot from beyond its radius.

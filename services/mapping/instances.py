@@ -1,4 +1,4 @@
-"""Object instances and the semantic grid (DESIGN section 5; the paper's parseObjects).
+"""Object instances and the semantic grid (docs/method.md, "Object instances and clusters"; the paper's parseObjects).
 
 Detections arrive as (label, x_m, y_m, confidence) world points, several per frame. Repeated
 sightings of one object are merged into one instance so that clustering (clusters.py) sees one
@@ -187,7 +187,8 @@ class SemanticGrid:
         try:
             return self._index[label]
         except KeyError:
-            raise UnknownLabelError(f"label {label!r} is not one of the semantic grid's {len(self.labels)} labels") from None
+            raise UnknownLabelError(f"label {label!r} is not one of the semantic grid's {len(self.labels)} "
+                                    "labels") from None
 
     def stamp(self, label: str, x_m: float, y_m: float, radius_m: float) -> None:
         """Write ``label`` into the cells whose centres lie within ``radius_m`` of (x, y).
@@ -197,7 +198,8 @@ class SemanticGrid:
         """
         index = self.label_index(label)
         if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(radius_m) and radius_m >= 0.0):
-            raise InvalidDetectionError(f"stamp needs a finite position and radius >= 0, got ({x_m}, {y_m}, {radius_m})")
+            raise InvalidDetectionError(f"stamp needs a finite position and radius >= 0, got ({x_m}, {y_m}, "
+                                        f"{radius_m})")
         spec = self.spec
         reach = int(math.ceil(radius_m / spec.cell_m)) + 1
         row_c, col_c = (int(v) for v in spec.world_to_cell(x_m, y_m))

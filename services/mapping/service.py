@@ -26,8 +26,21 @@ from shared.bus import EarlyInputs
 from shared.config import MappingSettings
 from shared.geometry import CameraModel, Pose2D
 from shared.keys import Stream
-from shared.messages import (ClusterInfo, Clusters, Detections, Frame, FrontierInfo, Frontiers, GoalSighting,
-                             GridInfo, InstanceInfo, MapGrid, MapSnapshot, Task, WirePose)
+from shared.messages import (
+    ClusterInfo,
+    Clusters,
+    Detections,
+    Frame,
+    FrontierInfo,
+    Frontiers,
+    GoalSighting,
+    GridInfo,
+    InstanceInfo,
+    MapGrid,
+    MapSnapshot,
+    Task,
+    WirePose,
+)
 from shared.runner import ServiceContext, ServiceShell
 
 log = logging.getLogger(__name__)

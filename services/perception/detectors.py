@@ -1,7 +1,7 @@
 """Object detectors of the perception service: frame in, located object detections out.
 
 Pure core (no bus, no I/O besides loading a model file). Three detectors share one interface
-(DESIGN section 4):
+(docs/simulator.md, "Rendering"):
 
 - ``SemanticDetector`` reads the simulator's ground-truth instance channel, as the paper's
   simulation does ("we use ground-truth semantic information for all simulated baselines",

@@ -21,7 +21,7 @@ def _check_probability(name: str, value: float) -> float:
 
 
 class NoisyDetector:
-    """Imperfect perception around any detector (DESIGN section 4: missed detections, false labels,
+    """Imperfect perception around any detector (missed detections, false labels,
     position jitter), reproducible per frame.
 
     The noise of a frame is drawn from ``np.random.default_rng((seed, frame_id))`` with a fixed

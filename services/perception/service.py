@@ -1,4 +1,4 @@
-"""Perception shell: frames in, located detections out (DESIGN section 2)."""
+"""Perception shell: frames in, located detections out (docs/architecture.md, "Services and data flow")."""
 
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ from services.perception.detection import (
 
 
 class TorchScriptDetector:
-    """Detector backed by a TorchScript model, for a real robot (DESIGN section 4).
+    """Detector backed by a TorchScript model, for a real robot.
 
     Model contract:
 

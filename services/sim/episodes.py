@@ -1,4 +1,5 @@
-"""ObjectNav episodes on a World: ground-truth goal distances, episode generation and metrics (DESIGN 4-5).
+"""ObjectNav episodes on a World: ground-truth goal distances, episode generation and metrics (docs/simulator.md,
+"The success rule").
 
 Success rule implemented here: the agent calls STOP with its centre within SUCCESS_RADIUS_M = 1.0 m
 (Euclidean, on the floor plane) of a cell of a goal instance. Given the robot's camera, a goal instance is

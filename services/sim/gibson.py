@@ -1,4 +1,4 @@
-"""Gibson semantic maps (`sem_map` npz, DESIGN section 9) as simulator worlds, and Habitat pose conversions.
+"""Gibson semantic maps (docs/simulator.md, "Gibson semantic maps") as simulator worlds, and Habitat pose conversions.
 
 The floor channel of these maps is the navigable area of the agent's centre (it is derived from Habitat's
 navmesh, which is eroded by the agent radius from walls and clutter). The loader widens it by the agent
@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 
 from services.sim.house import EpisodeSpec
-from services.sim.world import AGENT_RADIUS_M, FLOOR_ID, WALL_ID, World, WorldObject, disc_fits, make_world
-from shared.geometry import GridSpec
+from services.sim.world import FLOOR_ID, WALL_ID, World, WorldObject, disc_fits, make_world
+from shared.geometry import ROBOT_RADIUS_M, GridSpec
 
 GIBSON_CELL_CM = 5.0
 # Channel order of the `sem_map` files after the floor channel (README of data/gibson-semmap).
@@ -83,7 +83,7 @@ def _support_height_m(component: np.ndarray, furniture_heights: np.ndarray) -> f
     return float(heights.max()) if heights.size else DEFAULT_SUPPORT_HEIGHT_M
 
 
-def load_gibson_world(path: str | Path, agent_radius_m: float = AGENT_RADIUS_M,
+def load_gibson_world(path: str | Path, agent_radius_m: float = ROBOT_RADIUS_M,
                       min_instance_cells: int = 1) -> World:
     """Load a Gibson `sem_map` npz as a World (see module docstring).
 

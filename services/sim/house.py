@@ -1,4 +1,4 @@
-"""The `lfg-house/1` house model (DESIGN section 4): rooms, doors and objects in metres.
+"""The `lfg-house/1` house model (docs/simulator.md, "House files (lfg-house/1)"): rooms, doors and objects in metres.
 
 Polygons list each vertex once, counter-clockwise; yaw is radians counter-clockwise from +x and an
 object's ``size[0]`` runs along its yaw. Walls follow room outlines except where a door opens them.

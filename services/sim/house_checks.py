@@ -25,8 +25,8 @@ from services.sim.polygons import (
 if TYPE_CHECKING:  # the model imports these checks, so its types are for annotations only
     from services.sim.house import Door, EpisodeSpec, House, HouseObject, Room
 
-# Tolerances and limits of the format (DESIGN section 4: "a door segment lies on the wall the two rooms
-# share and is about a metre long").
+# Tolerances and limits of the format (docs/simulator.md, "House files (lfg-house/1)": a door segment lies
+# on the wall the two rooms share and is about a metre long).
 DOOR_MIN_LENGTH_M = 0.6
 DOOR_MAX_LENGTH_M = 2.0
 MIN_POLYGON_AREA_M2 = 1e-4
@@ -142,7 +142,7 @@ def _validate_connectivity(house: House) -> None:
 
 
 def validate_house(house: House, wall_tolerance_m: float = WALL_TOLERANCE_M) -> None:
-    """Check a house against `lfg-house/1` (DESIGN section 4); raise HouseFormatError on the first problem.
+    """Check a house against `lfg-house/1`; raise HouseFormatError on the first problem.
 
     Order: name, rooms (unique ids, simple counter-clockwise polygons), doors (known rooms, about a
     metre long, on a wall both rooms share), objects (unique ids, known room, centre inside it,

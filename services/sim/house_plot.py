@@ -1,4 +1,4 @@
-"""Top-down drawing of an `lfg-house/1` house (DESIGN section 4), for inspection and episode reports.
+"""Top-down drawing of an `lfg-house/1` house, for inspection and episode reports.
 
 Rooms are filled by type and labelled, walls are drawn along room outlines with gaps where doors open
 them, objects are drawn as their rotated footprints with their category, the goal category is

@@ -1,4 +1,4 @@
-"""Agent motion of the Habitat ObjectNav action set on a World (DESIGN section 4).
+"""Agent motion of the Habitat ObjectNav action set on a World (docs/simulator.md, "Actions and motion").
 
 MOVE_FORWARD advances along the heading in small sub-steps and stops at the last sub-step whose position is
 navigable, without sliding along walls (Habitat with sliding off): an agent that walks into a wall stays
@@ -13,10 +13,8 @@ import numpy as np
 
 from services.sim.world import World
 from shared.actions import Action
-from shared.geometry import Pose2D, wrap_angle
+from shared.geometry import FORWARD_STEP_M, TURN_DEG, Pose2D, wrap_angle
 
-FORWARD_STEP_M = 0.25
-TURN_DEG = 30.0
 # Half a 5 cm cell: the navigable mask cannot be crossed between two sub-steps.
 MOTION_SUBSTEP_M = 0.025
 

@@ -1,4 +1,5 @@
-"""Egocentric RGB, depth and instance-id frames rendered from a World by column ray casting (DESIGN section 4).
+"""Egocentric RGB, depth and instance-id frames rendered from a World by column ray casting
+(docs/simulator.md, "Rendering").
 
 One ray per image column is marched through the 2-D raster at sub-cell steps; consecutive samples with the
 same non-floor value form a surface segment (a wall, or an object with its height). A pixel row with

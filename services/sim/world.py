@@ -1,4 +1,5 @@
-"""The simulator's world: a 2-D raster of floor, walls and object instances with heights (DESIGN section 4).
+"""The simulator's world: a 2-D raster of floor, walls and object instances with heights
+(docs/simulator.md, "Rendering").
 
 Every world the simulator runs, a generated house or a Gibson semantic map, becomes one `World`: a grid of
 5 cm cells whose value says what stands there (open floor, wall/clutter, or object instance k) plus each
@@ -16,13 +17,12 @@ import numpy as np
 import skimage.draw
 
 from services.sim.house import House
-from shared.geometry import GridSpec
+from shared.geometry import ROBOT_RADIUS_M, GridSpec
 
 FLOOR_ID = 0
 WALL_ID = -1
 NO_ROOM = -1
 CELL_M = 0.05
-AGENT_RADIUS_M = 0.18
 WALL_HEIGHT_M = 2.5
 WALL_THICKNESS_M = 0.1
 HOUSE_MARGIN_CELLS = 4
@@ -134,7 +134,7 @@ def disc_fits(open_cells: np.ndarray, cell_m: float, radius_m: float) -> np.ndar
     return (centre_dist_cells - 0.5) * cell_m >= radius_m - 1e-9
 
 
-def navigable_cells(surface: np.ndarray, cell_m: float, agent_radius_m: float = AGENT_RADIUS_M) -> np.ndarray:
+def navigable_cells(surface: np.ndarray, cell_m: float, agent_radius_m: float = ROBOT_RADIUS_M) -> np.ndarray:
     """Open-floor cells where the agent's disc overlaps no non-floor cell (nor the grid's edge)."""
     floor = surface == FLOOR_ID
     return floor & disc_fits(floor, cell_m, agent_radius_m)
@@ -142,7 +142,7 @@ def navigable_cells(surface: np.ndarray, cell_m: float, agent_radius_m: float = 
 
 def make_world(name: str, grid: GridSpec, surface: np.ndarray, instances: dict[int, WorldObject],
                room_of_cell: np.ndarray | None = None, room_types: dict[int, str] | None = None,
-               navigable: np.ndarray | None = None, agent_radius_m: float = AGENT_RADIUS_M,
+               navigable: np.ndarray | None = None, agent_radius_m: float = ROBOT_RADIUS_M,
                wall_height_m: float = WALL_HEIGHT_M) -> World:
     """Build a World from arrays, deriving `navigable` from the agent radius unless it is given."""
     surface = np.ascontiguousarray(surface, dtype=np.int32)
@@ -198,10 +198,10 @@ def _rectangle_corners(center_xy: np.ndarray, axis_xy: np.ndarray, half_along_m:
                      for sa, sn in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
 
 
-def world_from_house(house: House, cell_m: float = CELL_M, agent_radius_m: float = AGENT_RADIUS_M,
+def world_from_house(house: House, cell_m: float = CELL_M, agent_radius_m: float = ROBOT_RADIUS_M,
                      wall_thickness_m: float = WALL_THICKNESS_M, wall_height_m: float = WALL_HEIGHT_M,
                      margin_cells: int = HOUSE_MARGIN_CELLS) -> World:
-    """Rasterise an `lfg-house/1` house (DESIGN section 4).
+    """Rasterise an `lfg-house/1` house.
 
     Rooms become floor; walls `wall_thickness_m` thick run along every room outline except where a door
     segment opens them; everything outside the rooms is wall, with a margin of wall cells around the house.

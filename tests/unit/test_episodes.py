@@ -9,8 +9,20 @@ import pytest
 from pydantic import ValidationError
 
 from services.sim.episodes import (
-    GOAL_CATEGORIES, MAX_GEODESIC_M, MIN_GEODESIC_M, SUCCESS_RADIUS_M, EpisodeError, EpisodeTruth, check_episode,
-    generate_episode, goal_distance_field, goal_mask, soft_spl, spl, success_cells, viewable_instances,
+    GOAL_CATEGORIES,
+    MAX_GEODESIC_M,
+    MIN_GEODESIC_M,
+    SUCCESS_RADIUS_M,
+    EpisodeError,
+    EpisodeTruth,
+    check_episode,
+    generate_episode,
+    goal_distance_field,
+    goal_mask,
+    soft_spl,
+    spl,
+    success_cells,
+    viewable_instances,
 )
 from services.sim.house import EpisodeSpec
 from services.sim.world import FLOOR_ID, WALL_ID, World, WorldObject, make_world

@@ -1,4 +1,4 @@
-"""Generated houses (DESIGN section 4, worlds (a)): valid, realistic rooms, recognisable by their objects,
+"""Generated houses (docs/simulator.md, "Generated houses"): valid, realistic rooms, recognisable by their objects,
 and navigable by the 0.18 m robot."""
 
 from __future__ import annotations

@@ -16,7 +16,8 @@ from services.sim.gibson import (
     habitat_to_world,
     load_gibson_world,
 )
-from services.sim.world import AGENT_RADIUS_M, FLOOR_ID, WALL_ID
+from services.sim.world import FLOOR_ID, WALL_ID
+from shared.geometry import ROBOT_RADIUS_M
 
 CHANNEL = {name: k for k, name in enumerate(gibson_categories(), start=1)}
 
@@ -82,7 +83,7 @@ def test_floor_channel_is_the_navigable_area_and_walls_are_the_rest(tmp_path):
     assert world.surface[25, 9] == FLOOR_ID and world.surface[25, 7] == FLOOR_ID
     assert world.surface[25, 6] == WALL_ID and world.surface[0, 0] == WALL_ID
     assert np.all(world.surface[sem_map[0] > 0] == FLOOR_ID)
-    assert AGENT_RADIUS_M == pytest.approx(0.18)
+    assert ROBOT_RADIUS_M == pytest.approx(0.18)
 
 
 def test_the_agent_keeps_its_radius_from_objects_the_floor_channel_runs_up_to(tmp_path):

@@ -1,4 +1,4 @@
-"""The `lfg-house/1` format: round trips, and validation naming the first problem (DESIGN section 4)."""
+"""The `lfg-house/1` format: round trips, and validation naming the first problem."""
 
 from __future__ import annotations
 

@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from services.llm.cache import AnswerCache, cache_key, position_profile, reasoning_audit
 from lab.cli import main
 from lab.labelaffinity import affinity_study, label_affinity, recipe_placements
+from services.llm.cache import AnswerCache, cache_key, position_profile, reasoning_audit
 
 
 def _fill(path, answers: list[tuple[str, list, list]]) -> None:

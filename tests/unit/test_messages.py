@@ -9,8 +9,19 @@ import pytest
 from shared.actions import Action
 from shared.geometry import CameraModel, GridSpec, Pose2D
 from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_key, robot_of, stream_of
-from shared.messages import (ActionCommand, CameraInfo, DecodeError, EpisodeStatus, Frame, GridInfo, MapGrid,
-                             WirePose, decode, encode, stream_types)
+from shared.messages import (
+    ActionCommand,
+    CameraInfo,
+    DecodeError,
+    EpisodeStatus,
+    Frame,
+    GridInfo,
+    MapGrid,
+    WirePose,
+    decode,
+    encode,
+    stream_types,
+)
 
 
 def make_frame(**overrides) -> Frame:

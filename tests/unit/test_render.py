@@ -12,9 +12,15 @@ from scipy.spatial import cKDTree
 from services.sim.house import Door, House, HouseObject, Room
 from services.sim.render import Renderer, category_rgb
 from services.sim.world import (
-    AGENT_RADIUS_M, FLOOR_ID, WALL_ID, World, WorldError, WorldObject, make_world, world_from_house,
+    FLOOR_ID,
+    WALL_ID,
+    World,
+    WorldError,
+    WorldObject,
+    make_world,
+    world_from_house,
 )
-from shared.geometry import CameraModel, GridSpec, Pose2D
+from shared.geometry import ROBOT_RADIUS_M, CameraModel, GridSpec, Pose2D
 
 CELL_M = 0.05
 CAMERA = CameraModel()  # 160x120, HFOV 79 deg, camera 0.88 m, depth 0.5-5 m
@@ -227,7 +233,7 @@ def test_navigable_cells_keep_the_agent_radius_from_anything_solid():
     sx, sy = world.grid.cell_to_world(solid_rows, solid_cols)
     nearest, _ = cKDTree(np.column_stack([sx, sy])).query(np.column_stack([xs, ys]))
     # Centre-to-centre >= radius + half a cell: the agent's disc stays off every solid cell.
-    assert nearest.min() >= AGENT_RADIUS_M + CELL_M / 2 - 1e-9
+    assert nearest.min() >= ROBOT_RADIUS_M + CELL_M / 2 - 1e-9
     # The door (1 m wide) still connects the rooms.
     labels, _ = ndimage.label(world.navigable, structure=np.ones((3, 3)))
     a = labels[world.grid.world_to_cell(1.0, 1.0)]

@@ -1,4 +1,4 @@
-"""Procedural houses from a seed (DESIGN section 4, worlds (a)).
+"""Procedural houses from a seed (docs/simulator.md, "Generated houses").
 
 The project asks whether semantic cues from objects help a robot find a goal object (LFG, paper
 sections 4-5), so a generated house must make its rooms recognisable from their contents: each room
@@ -39,6 +39,7 @@ from services.sim.generator.furnish import RoomFurnisher
 from services.sim.generator.recipes import EXTRA_ROOM_TYPES, REQUIRED_ROOM_TYPES, ROOM_RECIPES
 from services.sim.house import Door, House, HouseObject, Room
 from services.sim.house_checks import validate_house
+from shared.geometry import ROBOT_RADIUS_M
 
 GOAL_CATEGORIES = ("chair", "couch", "potted plant", "bed", "toilet", "tv")
 
@@ -65,7 +66,7 @@ class GeneratorParams:
     extra_door_probability: float = 0.3
     wall_gap_m: float = 0.05
     object_gap_m: float = 0.1
-    robot_radius_m: float = 0.18
+    robot_radius_m: float = ROBOT_RADIUS_M
     inflation_slack_m: float = 0.1
     object_reach_m: float = 0.5
     door_approach_m: float = 0.5
