@@ -84,7 +84,7 @@ eval-report: $(STAMP)
 		--out runs/eval/report-procedural --title "LFG-Nav eval: generated houses")
 	$(if $(GIBSON_RUNS),$(PY) -m lab.cli eval-report $(GIBSON_RUNS) \
 		--out runs/eval/report-gibson --title "LFG-Nav eval: Gibson houses")
-	$(PY) -m lab.cli eval-table --out runs/eval/report-table.md --into README.md --plot runs/eval/record.png \
+	$(PY) -m lab.cli eval-table --out runs/eval/report-table.md --into docs/evaluation.md --plot runs/eval/record.png \
 		"generated houses=$(subst $(space),$(comma),$(GENERATED_RUNS))" "Gibson=$(subst $(space),$(comma),$(GIBSON_RUNS))"
 
 # The random scorer at LLM seeds 1 to 4 (the record's random row is seed 0) on the record's episodes: how far
