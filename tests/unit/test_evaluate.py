@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from lab.cli import build_parser
-from lab.methods import METHODS, ORACLES
 from lab.eval.run import EvalError, episode_jobs, parse_methods
+from lab.methods import METHODS, ORACLES
 
 
 def test_methods_parse_with_thresholds_and_unknown_ones_are_refused():

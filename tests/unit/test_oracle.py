@@ -8,14 +8,14 @@ import time
 import cv2
 import numpy as np
 
+from lab.oracle import ScoreAudit, goal_points, oracle_scores
+from lab.stack import free_port
 from services.sim.generator import generate_house
 from services.sim.world import FLOOR_ID, WALL_ID, world_from_house
 from shared.bus import open_router, open_session
 from shared.geometry import CameraModel
 from shared.keys import Stream, key_expr
 from shared.messages import ClusterInfo, Clusters, ClusterScore, Scores, encode
-from lab.oracle import ScoreAudit, goal_points, oracle_scores
-from lab.stack import free_port
 
 
 def test_oracle_marks_clusters_in_the_goal_room_and_none_elsewhere():

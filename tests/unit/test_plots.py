@@ -5,9 +5,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from lab.plots import draw_episode_map
 from shared.geometry import GridSpec, Pose2D
 from shared.messages import GridInfo, MapGrid, WirePose
-from lab.plots import draw_episode_map
 
 
 def _map_grid() -> MapGrid:

@@ -1,0 +1,72 @@
+"""`lfg eval` (the paper's comparison: methods x episodes, results.jsonl and a report) and `lfg eval-speed`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from lab.commands import Subparsers
+from lab.methods import METHODS, ORACLES
+
+
+def add_eval_speed(sub: Subparsers) -> None:
+    p = sub.add_parser("eval-speed", help="episodes per minute per method and topology of finished evals")
+    p.add_argument("dirs", nargs="+", help="eval output folders (each with a results.jsonl)")
+    p.set_defaults(fn=_cmd_eval_speed)
+
+
+def add_eval(sub: Subparsers) -> None:
+    p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")
+    p.add_argument("--methods", default="fbe,lfg,oracle",
+                   help=f"comma separated: {', '.join([*METHODS, *ORACLES])}; NAME@Xm runs it at cluster "
+                        "threshold X m (e.g. lfg@6m)")
+    p.add_argument("--world", choices=["procedural", "gibson", "file"], default="procedural")
+    p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/eval")
+    p.add_argument("--topology", choices=["processes", "inproc"], default="processes")
+    p.add_argument("--cluster-threshold-m", type=float, default=None, help="default: the mapping setting (3 m)")
+    p.add_argument("--scores-wait-s", type=float, default=10.0,
+                   help="lockstep: how long a step may wait for the scores of a new cluster set")
+    p.add_argument("--max-steps", type=int, default=500)
+    p.add_argument("--plot-episodes", type=int, default=3,
+                   help="draw the map, subgoals and path of the first N episodes of each method (OUT/trajectories)")
+    p.add_argument("--turn", type=int, default=None, metavar="N",
+                   help="run the methods in turns of N episodes each, so that a long run stopped at any point has "
+                        "about as many episodes of each (default: one method's episodes, then the next's)")
+    p.set_defaults(fn=_cmd_eval)
+
+
+def _cmd_eval_speed(args: argparse.Namespace) -> int:
+    from lab.eval.results import load_results
+    from lab.eval.summary import speed_table
+
+    for folder in args.dirs:
+        for line in speed_table(load_results(Path(folder) / "results.jsonl")):
+            print(json.dumps({"out": folder, **line}), flush=True)
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from lab.eval.report import write_report
+    from lab.eval.run import EvalError, episode_jobs, parse_methods, run_eval
+
+    out = Path(args.out)
+    try:
+        methods = parse_methods(args.methods, args.cluster_threshold_m)
+        houses = Path(args.houses) if args.houses else None
+        if args.world == "gibson" and houses is None:
+            houses = Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap"))
+        jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
+        run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps,
+                 topology=args.topology, plot_episodes=args.plot_episodes, turn=args.turn)
+    except EvalError as exc:
+        raise SystemExit(f"lfg eval: {exc}") from None
+    report = write_report(out / "results.jsonl", out, title=f"LFG-Nav eval: {args.world}, {len(jobs)} episodes")
+    print(json.dumps({"out": str(out), "episodes": report["episodes"],
+                      "success": {m: round(s["success"]["mean"], 4) for m, s in report["methods"].items()},
+                      "spl": {m: round(s["spl"]["mean"], 4) for m, s in report["methods"].items()}}), flush=True)
+    return 0
