@@ -76,7 +76,7 @@ eval-llm: $(STAMP)
 		--topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
 
 # every eval folder of a world that holds results (the committed ones from a fresh clone): one report per
-# world and the README's table over both
+# world and the record table over both (docs/evaluation.md)
 GENERATED_RUNS = $(wildcard runs/eval/procedural/results.jsonl runs/eval/procedural-llm/results.jsonl)
 GIBSON_RUNS = $(wildcard runs/eval/gibson/results.jsonl runs/eval/gibson-llm/results.jsonl)
 eval-report: $(STAMP)

@@ -11,8 +11,20 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from shared.keys import EPISODE_CONTROL, LLM_USAGE, Stream, key_expr
-from shared.messages import (DecodeError, EpisodeRequest, EpisodeResult, EpisodeStarted, EpisodeStatus, Frontiers,
-                             LlmUsage, LlmUsageQuery, MapGrid, Subgoal, decode, encode)
+from shared.messages import (
+    DecodeError,
+    EpisodeRequest,
+    EpisodeResult,
+    EpisodeStarted,
+    EpisodeStatus,
+    Frontiers,
+    LlmUsage,
+    LlmUsageQuery,
+    MapGrid,
+    Subgoal,
+    decode,
+    encode,
+)
 
 if TYPE_CHECKING:
     import numpy as np

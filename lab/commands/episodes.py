@@ -13,6 +13,7 @@ from typing import Any
 
 from lab.commands import Subparsers
 from lab.methods import METHODS, method, scores_wait_env
+from services.sim.worlds import WORLDS
 from shared.config import BusSettings, SimSettings
 
 log = logging.getLogger("lfg")
@@ -61,7 +62,7 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
                    help="fbe; lfg and its ablations start the LLM service too (LFG_LLM_* settings)")
     p.add_argument("--scores-wait-s", type=float, default=None,
                    help="lockstep: how long a step may wait for the scores of new clusters (default 0)")
-    p.add_argument("--world", choices=["procedural", "gibson", "file"], default="procedural")
+    p.add_argument("--world", choices=list(WORLDS), default="procedural")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--house", default=None, help="Gibson scene name or house file path")
     p.add_argument("--frame-size", default=None, help="WIDTHxHEIGHT, default 160x120")

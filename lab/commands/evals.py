@@ -9,6 +9,7 @@ from pathlib import Path
 
 from lab.commands import Subparsers
 from lab.methods import METHODS, ORACLES
+from services.sim.worlds import WORLDS
 
 
 def add_eval_speed(sub: Subparsers) -> None:
@@ -22,7 +23,7 @@ def add_eval(sub: Subparsers) -> None:
     p.add_argument("--methods", default="fbe,lfg,oracle",
                    help=f"comma separated: {', '.join([*METHODS, *ORACLES])}; NAME@Xm runs it at cluster "
                         "threshold X m (e.g. lfg@6m)")
-    p.add_argument("--world", choices=["procedural", "gibson", "file"], default="procedural")
+    p.add_argument("--world", choices=list(WORLDS), default="procedural")
     p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)

@@ -32,12 +32,12 @@ def add_eval_pairs(sub: Subparsers) -> None:
 
 
 def add_eval_table(sub: Subparsers) -> None:
-    p = sub.add_parser("eval-table", help="one markdown line per method over several worlds (the README's table)")
+    p = sub.add_parser("eval-table", help="one markdown line per method over several worlds (the record table)")
     p.add_argument("worlds", nargs="+", metavar="NAME=FOLDER[,FOLDER...]",
                    help="a world's name and the eval folders (or results.jsonl files) merged for it")
     p.add_argument("--out", help="also write the table to this file")
     p.add_argument("--into", metavar="MARKDOWN",
-                   help="also put it between the record-table markers of this file (the README)")
+                   help="also put it between the record-table markers of this file (docs/evaluation.md)")
     p.add_argument("--plot", metavar="PNG", help="also draw the paired Δ success and Δ SPL against FBE per world")
     p.set_defaults(fn=_cmd_eval_table)
 

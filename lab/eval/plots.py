@@ -59,7 +59,7 @@ def plot_paired(summary: dict[str, dict], paired: dict[str, Interval], paired_sp
 
 
 def plot_worlds(worlds: dict[str, Sequence[dict]], out_png: Path, *, title: str = "") -> Path:
-    """The record table's paired Δ success and Δ SPL against FBE, one marker shape per world: the README's
+    """The record table's paired Δ success and Δ SPL against FBE, one marker shape per world: the record's
     answer to whether a scorer helps, at a glance."""
     per_world = world_figures(worlds)
     methods = record_order(m for _, paired, _ in per_world.values() for m in paired)

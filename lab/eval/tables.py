@@ -1,5 +1,5 @@
 """The markdown of `lfg eval`'s reports: summary.md (the paper's tables 1 and 2 and a threshold sweep), the
-record table over several worlds, and putting that table between the README's markers."""
+record table over several worlds, and putting that table between the markers of docs/evaluation.md."""
 
 from __future__ import annotations
 
@@ -127,7 +127,7 @@ def _notes(summary: dict[str, dict], deltas: DeltaColumns) -> list[str]:
 
 
 def worlds_table(worlds: dict[str, Sequence[dict]]) -> str:
-    """One line per method over several worlds (the README's results table): success with its interval,
+    """One line per method over several worlds (the record table): success with its interval,
     SPL, the paired Δ against FBE with their intervals (* where 0 is outside) and the score AUC, per world."""
     per_world = world_figures(worlds)
     methods = record_order(m for summary, _, _ in per_world.values() for m in summary)
@@ -156,7 +156,7 @@ def _world_cells(method: str, figures: WorldFigures) -> list[str]:
 
 
 def embed_table(path: Path, table: str) -> None:
-    """Put `table` between the record-table markers of a markdown file (the README), so that the
+    """Put `table` between the record-table markers of a markdown file (docs/evaluation.md), so that the
     table people read is the one the committed rows give, rebuilt rather than typed."""
     text = path.read_text(encoding="utf-8")
     start, end = text.find(TABLE_START), text.find(TABLE_END)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from shared.bus import open_session
 from lab.stack import ALL_SERVICES, Stack
+from shared.bus import open_session
 
 
 @pytest.fixture(scope="session")

@@ -13,12 +13,12 @@ from pathlib import Path
 import httpx
 import pytest
 
-from shared.bus import open_session
 from lab.episode_client import run_episode
-from shared.keys import Stream, key_expr
-from shared.messages import Scores, decode
 from lab.scripted_llm import Script, ScriptedLLMServer
 from lab.stack import ALL_SERVICES, Stack
+from shared.bus import open_session
+from shared.keys import Stream, key_expr
+from shared.messages import Scores, decode
 from tests.integration.probes import metric
 
 pytestmark = pytest.mark.integration

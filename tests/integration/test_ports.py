@@ -9,10 +9,10 @@ import socket
 import httpx
 import pytest
 
-from shared.config import EXIT_PORT_IN_USE, BusSettings
 from lab.inproc import InprocStack
-from shared.runner import PortInUse, ServiceRunner, ServiceShell
 from lab.stack import ALL_SERVICES, Stack, StackError, free_port
+from shared.config import EXIT_PORT_IN_USE, BusSettings
+from shared.runner import PortInUse, ServiceRunner, ServiceShell
 
 pytestmark = pytest.mark.integration
 

@@ -13,11 +13,11 @@ import msgpack
 import numpy as np
 import pytest
 
+from lab.episode_client import run_episode
+from lab.stack import ALL_SERVICES
 from services.sim.generator import generate_house
 from services.sim.house import house_from_dict, save_house
-from lab.episode_client import run_episode
 from shared.keys import Stream, key_expr, stream_of
-from lab.stack import ALL_SERVICES
 from tests.integration.probes import metric
 
 pytestmark = pytest.mark.integration

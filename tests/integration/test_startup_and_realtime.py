@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from shared.bus import open_session
 from lab.episode_client import run_episode, start_episode
 from lab.stack import ROBOT_SERVICES, Stack
+from shared.bus import open_session
 
 pytestmark = pytest.mark.integration
 

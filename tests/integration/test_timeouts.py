@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import pytest
 
-from shared.bus import open_session
 from lab.episode_client import run_episode
 from lab.inproc import InprocStack
+from shared.bus import open_session
 
 pytestmark = pytest.mark.integration
 

@@ -101,7 +101,8 @@ def test_turns_advance_every_method_together_and_skip_what_is_done(tmp_path):
     results.append({"method": "fbe", "job": jobs[2].key})
 
     def plan(turn):
-        return [(m.label, [jobs.index(j) for j in pending]) for m, pending in _iter_pending(methods, jobs, results, turn)]
+        return [(m.label, [jobs.index(j) for j in pending])
+                for m, pending in _iter_pending(methods, jobs, results, turn)]
 
     assert plan(None) == [("fbe", [0, 1, 3, 4]), ("lfg", [1, 2, 3, 4])]
     assert plan(2) == [("fbe", [0, 1]), ("lfg", [1]), ("fbe", [3]), ("lfg", [2, 3]), ("fbe", [4]), ("lfg", [4])]

@@ -25,7 +25,8 @@ def test_oracle_marks_clusters_in_the_goal_room_and_none_elsewhere():
     goal_room = house.room(goal.room)
     other_rooms = [r for r in house.rooms if r.id != goal.room and not any(
         o.category == goal.category for o in house.objects_in(r.id))]
-    far_room = max(other_rooms, key=lambda r: np.hypot(r.centroid()[0] - goal.center[0], r.centroid()[1] - goal.center[1]))
+    far_room = max(other_rooms,
+                   key=lambda r: np.hypot(r.centroid()[0] - goal.center[0], r.centroid()[1] - goal.center[1]))
     centers = np.array([goal_room.centroid(), far_room.centroid()])
     pos = oracle_scores(world, goal.category, centers, radius_m=1.0)
     assert pos.tolist() == [1.0, 0.0]
@@ -79,7 +80,8 @@ def _clusters_message(episode: str, goal: str, centres: dict[str, tuple[float, f
 
 def _scores_message(episode: str, goal: str, scores: dict[str, tuple[float, float]]) -> Scores:
     return Scores(robot_id="r1", seq=1, stamp_s=time.time(), episode_id=episode, frame_id=1, goal_category=goal,
-                  variant="lfg", set_key="s", scores=[ClusterScore(key=k, pos=p, neg=n) for k, (p, n) in scores.items()])
+                  variant="lfg", set_key="s",
+                  scores=[ClusterScore(key=k, pos=p, neg=n) for k, (p, n) in scores.items()])
 
 
 def test_score_audit_pairs_each_clusters_last_score_with_the_truth_of_its_episode():
