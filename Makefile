@@ -15,7 +15,7 @@ METHOD ?= lfg
 # lockstep: how long a step may wait for the scores of new clusters; 0 = never (the LLM runs behind)
 SCORES_WAIT_S ?= 0
 
-.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-report eval-random-seeds eval-random-seeds-report up router sim perception mapping llm planner compose-check clean
+.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-check eval-report eval-random-seeds eval-random-seeds-report up router sim perception mapping llm planner compose-check clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -74,6 +74,20 @@ eval-llm: $(STAMP)
 	$(LLM_ENV) $(PY) -m lab.cli eval --methods $(LLM_EVAL_METHODS) --world gibson \
 		--houses ../shared/data/gibson-semmap --episodes $(LLM_EPISODES) --out runs/eval/gibson-llm \
 		--topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
+
+# A change that must not alter what the robot does (a refactor) is checked against the record: FBE, the oracle
+# and the embedding scorer on the record's first CHECK_EPISODES episodes of each world, rerun with the record's
+# settings into runs/eval-check and compared field by field with its rows (lfg eval-compare; about 15 min).
+CHECK_EPISODES ?= 20
+CHECK_METHODS ?= fbe,oracle,embedding
+eval-check: $(STAMP)
+	rm -rf runs/eval-check
+	$(PY) -m lab.cli eval --methods $(CHECK_METHODS) --world procedural --episodes $(CHECK_EPISODES) \
+		--out runs/eval-check/procedural --topology inproc --scores-wait-s $(LLM_WAIT_S)
+	$(PY) -m lab.cli eval --methods $(CHECK_METHODS) --world gibson --houses ../shared/data/gibson-semmap \
+		--episodes $(CHECK_EPISODES) --out runs/eval-check/gibson --topology inproc --scores-wait-s $(LLM_WAIT_S)
+	$(PY) -m lab.cli eval-compare runs/eval/procedural runs/eval-check/procedural --methods $(CHECK_METHODS)
+	$(PY) -m lab.cli eval-compare runs/eval/gibson runs/eval-check/gibson --methods $(CHECK_METHODS)
 
 # every eval folder of a world that holds results (the committed ones from a fresh clone): one report per
 # world and the record table over both (docs/evaluation.md)
