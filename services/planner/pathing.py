@@ -22,7 +22,6 @@ from skimage.graph import MCP_Geometric
 
 from shared.geometry import OCCUPIED, GridSpec, Pose2D
 
-
 ROBOT_RADIUS_M = 0.18  # Habitat ObjectNav agent cylinder (DESIGN section 4)
 INFLATION_MARGIN_M = 0.05  # one cell of slack for map and pose error
 CROP_MARGIN_M = 1.0  # unknown space kept around the known area, so plans may leave it a little

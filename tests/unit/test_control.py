@@ -17,9 +17,8 @@ from services.planner.control import (
     path_bearing,
 )
 from services.planner.pathing import DistanceField, traversable_mask
-from shared.geometry import FREE, OCCUPIED
 from shared.actions import Action
-from shared.geometry import GridSpec, Pose2D, wrap_angle
+from shared.geometry import FREE, OCCUPIED, GridSpec, Pose2D, wrap_angle
 
 CELL_M = 0.05
 TURN_RAD = math.radians(30.0)

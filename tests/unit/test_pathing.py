@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from shared.geometry import FREE, OCCUPIED, UNKNOWN
 from services.planner.pathing import (
     AgentOutsideGridError,
     DistanceField,
@@ -16,7 +15,7 @@ from services.planner.pathing import (
     _coarsen_min,
     traversable_mask,
 )
-from shared.geometry import GridSpec, Pose2D
+from shared.geometry import FREE, OCCUPIED, UNKNOWN, GridSpec, Pose2D
 
 CELL_M = 0.05
 

@@ -1,4 +1,4 @@
-"""The planner's fallbacks when its inflated map leaves no way (services/planner/service.py)."""
+"""The planner's fallbacks when its inflated map leaves no way (services/planner/fields.py, through the shell)."""
 
 from __future__ import annotations
 

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from services.planner.pathing import DistanceField, traversable_mask
-from shared.geometry import FREE, OCCUPIED
 from services.planner.scoring import (
     ScoringInputError,
     ScoringParams,
@@ -18,7 +17,7 @@ from services.planner.scoring import (
     frontier_scores,
     turns_back,
 )
-from shared.geometry import GridSpec, Pose2D
+from shared.geometry import FREE, OCCUPIED, GridSpec, Pose2D
 
 CELL_M = 0.05
 NO_CLUSTERS = (np.empty((0, 2)), np.empty(0), np.empty(0))
