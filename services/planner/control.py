@@ -1,4 +1,5 @@
-"""Low-level control: path following, collision recovery and the goal approach (DESIGN section 5).
+"""Low-level control: path following, collision recovery and the goal approach (docs/method.md,
+"Goal approach", "Collision recovery").
 
 The paper's goTo(subgoal) on a geometric map (after SemExp): follow the planned path with the
 discrete Habitat actions (MOVE_FORWARD 0.25 m, TURN_LEFT / TURN_RIGHT 30 deg), mark the cells ahead
@@ -18,13 +19,12 @@ from scipy.spatial import cKDTree
 
 from services.planner.pathing import DistanceField, disc_kernel
 from shared.actions import Action
-from shared.geometry import GridSpec, Pose2D, wrap_angle
+from shared.geometry import ROBOT_RADIUS_M, GridSpec, Pose2D, wrap_angle
 
 LOOKAHEAD_M = 0.5  # two forward steps: smooths the 8-connected cell staircase
 TURN_THRESHOLD_DEG = 15.0  # half the 30 deg turn: see next_action
 REACHED_M = 0.1  # a path end closer than this gives no usable heading
-MIN_PROGRESS_M = 0.2  # DESIGN section 5: a 0.25 m forward step that moved less collided
-ROBOT_RADIUS_M = 0.18
+MIN_PROGRESS_M = 0.2  # a 0.25 m forward step that moved less collided
 COLLISION_PATCH_DEPTH_M = 0.15  # SemExp marks a few cells just ahead of the robot
 # The first block marks a narrow patch straight ahead, each further block in a row a wider one, up to the
 # robot's width: a robot-wide patch inflated by the robot's radius is about 0.8 m wide, which closes a
@@ -138,7 +138,7 @@ class HeadingEscape:
 
 @dataclass
 class CollisionMonitor:
-    """SemExp-style collision recovery (DESIGN section 5): blocked forward steps become obstacles.
+    """SemExp-style collision recovery (docs/method.md, "Collision recovery"): blocked forward steps become obstacles.
 
     A MOVE_FORWARD that moved less than min_progress_m (0.2 m of the 0.25 m step, as SemExp) hit
     something the map does not show. observe() returns the cells of a patch patch_depth_m deep just
@@ -205,7 +205,7 @@ class GoalApproach:
     goal_points_xy [G, 2] are world points of the goal object; pass every observed point of it
     (for example its semantic-map cells), not only a centre: the centre of a bed or table is
     inside it, while its edge can be approached. stop_distance_m stays under the 1.0 m success
-    radius (DESIGN section 4) to absorb map and pose error.
+    radius (docs/simulator.md, "The success rule") to absorb map and pose error.
     """
 
     stop_distance_m: float = STOP_DISTANCE_M

@@ -1,4 +1,4 @@
-"""Traversability and geodesic distances on the occupancy grid (DESIGN section 5, "Planning").
+"""Traversability and geodesic distances on the occupancy grid (docs/method.md, "Path planning").
 
 The paper's algorithm "Instantiating LFG" needs dist(f, p), the distance from the agent p to a
 frontier f, and a path planner to go to the chosen subgoal. Both come from one geodesic distance
@@ -20,9 +20,8 @@ import cv2
 import numpy as np
 from skimage.graph import MCP_Geometric
 
-from shared.geometry import OCCUPIED, GridSpec, Pose2D
+from shared.geometry import OCCUPIED, ROBOT_RADIUS_M, GridSpec, Pose2D
 
-ROBOT_RADIUS_M = 0.18  # Habitat ObjectNav agent cylinder (DESIGN section 4)
 INFLATION_MARGIN_M = 0.05  # one cell of slack for map and pose error
 CROP_MARGIN_M = 1.0  # unknown space kept around the known area, so plans may leave it a little
 START_SEARCH_RADIUS_M = 0.4  # > margin + collision patch overlap; see DistanceField

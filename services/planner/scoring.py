@@ -1,4 +1,5 @@
-"""h(f), the frontier heuristic of the paper's algorithm "Instantiating LFG" (DESIGN section 5).
+"""h(f), the frontier heuristic of the paper's algorithm "Instantiating LFG" (docs/method.md,
+"The heuristic h(f)").
 
 For each frontier f with nearest object cluster c: h(f) = w_pos pos(c) - w_neg neg(c) - dist(f, p)
 when c lies within delta of f, else -dist(f, p); the planner goes to argmax h. dist(f, p) is the

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from collections.abc import Callable
 from functools import partial
 from typing import Any
 
@@ -22,9 +21,6 @@ from prometheus_client import Counter, Histogram
 
 from services.planner.decision import Decider
 from services.planner.episode import EpisodePlan, scores_use
-from services.planner.fields import desired_yaw, distance_field
-from services.planner.pathing import DistanceField
-from services.planner.scorebook import combined_scores
 from services.planner.step import StepInputs
 from shared.actions import Action
 from shared.bus import EarlyInputs
@@ -45,8 +41,6 @@ from shared.messages import (
     TimeoutKind,
 )
 from shared.runner import ServiceContext, ServiceShell
-
-__all__ = ["EpisodePlan", "PlannerService", "combined_scores"]  # the blend, where the shell's importers find it
 
 log = logging.getLogger(__name__)
 
@@ -242,17 +236,6 @@ class PlannerService(ServiceShell):
         if decision.escape_action is not None:
             self.escapes.labels(decision.escape_action.name).inc()
         return decision.action, decision.subgoal
-
-    def _distance_field(self, window: np.ndarray, spec: GridSpec, pose: Pose2D, window_origin: tuple[int, int],
-                        *, tight: bool = False) -> DistanceField:
-        """fields.distance_field with this episode's collision patches."""
-        inflation = self.decider.params.inflation
-        return distance_field(window, spec, pose, window_origin, self.plan.collision_cells, inflation, tight=tight)
-
-    def _desired_yaw(self, field_of: Callable[[bool], DistanceField | None], spec: GridSpec, pose: Pose2D,
-                     straight: bool = False) -> float | None:
-        """fields.desired_yaw toward this episode's last target."""
-        return desired_yaw(self.plan.last_target, field_of, spec, pose, self.settings.lookahead_m, straight)
 
     def _publish(self, frame_id: int, action: Action, subgoal: dict[str, Any]) -> None:
         self.actions_total.labels(action.name).inc()

@@ -7,7 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from services.planner.service import EpisodePlan, PlannerService
+from services.planner.episode import EpisodePlan
+from services.planner.fields import desired_yaw, distance_field
+from services.planner.service import PlannerService
 from shared.actions import Action
 from shared.bus import Inbox
 from shared.config import BusSettings, PlannerSettings
@@ -63,8 +65,10 @@ def test_near_the_goal_one_blocked_step_starts_the_escape_toward_the_goal_itself
     # heading, so the escape turns right, toward it, not along the detour.
     assert subgoal["mode"] == "recover"
     assert action == Action.TURN_RIGHT
-    path_yaw = planner._desired_yaw(
-        lambda tight: planner._distance_field(occupancy, spec, pose, (0, 0), tight=tight), spec, pose)
+    inflation, plan = planner.decider.params.inflation, planner.plan
+    path_yaw = desired_yaw(plan.last_target, lambda tight: distance_field(
+        occupancy, spec, pose, (0, 0), plan.collision_cells, inflation, tight=tight), spec, pose,
+        planner.settings.lookahead_m)
     assert path_yaw > np.radians(30.0)
 
 

@@ -12,7 +12,8 @@ import pytest
 from services.llm.prompts import ClusterDescription
 from services.llm.scorer import ClusterScorer
 from services.llm.settings import LlmSettings
-from services.planner.service import PlannerService, combined_scores
+from services.planner.scorebook import combined_scores
+from services.planner.service import PlannerService
 from shared.config import EmbeddingSettings, PlannerSettings
 from shared.embedding import (
     EmbeddingModelError,
