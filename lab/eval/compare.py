@@ -27,6 +27,10 @@ IGNORED_FIELDS: dict[str, str] = {
     "llm_tokens": "none for a set answered from the run folder's LLM cache",
     "llm_cache_hits": "the sets answered from the run folder's LLM cache",
 }
+# The score audit's model scores (rounded to 4 decimals) may move in the last digit between machines: the
+# sentence-embedding model's CPU arithmetic is not bit for bit the same everywhere, and a score on a rounding
+# boundary flips. Anything the robot did differently shows in its steps and path, which compare exactly.
+SCORE_TOLERANCE = 1e-3
 _PAIRED_BY = ("method", "job")
 _SHOWN_FIELDS = 3  # differing fields named per episode: the first ones say where it parted
 _SHOWN_CHARS = 40  # of a value (a score audit runs to hundreds)
@@ -81,7 +85,22 @@ def differing_fields(before: dict, after: dict) -> tuple[str, ...]:
     """The fields the code decides whose values differ, a field missing from one row included; episode ids
     are compared without the token the sim adds per run."""
     names = [n for n in dict.fromkeys([*before, *after]) if n not in IGNORED_FIELDS and n not in _PAIRED_BY]
-    return tuple(n for n in names if _decided(before, n) != _decided(after, n))
+    return tuple(n for n in names if not _same(n, _decided(before, n), _decided(after, n)))
+
+
+def _same(name: str, before: Any, after: Any) -> bool:
+    if name == "score_audit" and isinstance(before, list) and isinstance(after, list):
+        return len(before) == len(after) and all(_same_audit_entry(b, a) for b, a in zip(before, after))
+    return before == after
+
+
+def _same_audit_entry(before: Any, after: Any) -> bool:
+    """[truth, pos, neg] of one cluster: the truth exactly, the scores within SCORE_TOLERANCE."""
+    if not (isinstance(before, list) and isinstance(after, list) and len(before) == len(after) and before):
+        return before == after
+    scores_close = all(isinstance(b, (int, float)) and isinstance(a, (int, float)) and abs(b - a) <= SCORE_TOLERANCE
+                       for b, a in zip(before[1:], after[1:]))
+    return before[0] == after[0] and scores_close
 
 
 def _decided(row: dict, name: str) -> Any:

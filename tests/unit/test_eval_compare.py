@@ -89,6 +89,17 @@ def test_a_changed_episode_or_score_audit_is_a_difference():
     assert differing_fields(before, without) == ("turn_backs",)
 
 
+def test_a_score_audit_compares_its_scores_within_a_tolerance_and_its_truth_exactly():
+    before = record_row("embedding", 0)
+    last_digit = [[1.0, 0.4001, 0.1], [0.0, 0.2, 0.4999]]  # a score on a rounding boundary, elsewhere
+    assert differing_fields(before, record_row("embedding", 0, score_audit=last_digit)) == ()
+    for changed in ([[1.0, 0.41, 0.1], [0.0, 0.2, 0.5]],  # a score that moved
+                    [[0.0, 0.4, 0.1], [0.0, 0.2, 0.5]],  # the truth of a cluster
+                    [[1.0, 0.4, 0.1]],  # a cluster fewer
+                    None):
+        assert differing_fields(before, record_row("embedding", 0, score_audit=changed)) == ("score_audit",)
+
+
 def test_only_episodes_in_both_are_compared(tmp_path, capsys, record):
     rerun = write_run(tmp_path / "rerun", [record_row("fbe", seed) for seed in (0, 1)] + [record_row("fbe", 9)])
     code, out, _ = compare(capsys, record, rerun)
