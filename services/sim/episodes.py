@@ -9,11 +9,10 @@ than per stopping cell. Without a camera every instance counts (hand-made test w
 run over the navigable cells, 8-connected, to the nearest success cell: a navigable cell whose centre lies
 within the radius of a goal instance's footprint. SPL and Soft SPL follow habitat-lab's definitions.
 
-Why the camera matters: the Gibson maps put a fifth of their goal-category instances (86 of 372) in cells
-walled in on every side (for example a plant among other small items in a block the map has no floor
-around, or a toilet in a bathroom whose floor is not in the map).
-No frame ever shows them, so without the check an episode could ask for an object nobody can find, and
-SPL would measure paths against a shortcut to an object that cannot be seen.
+Why the camera matters: a map may wall an object in on every side (the Gibson maps do so with about a
+fifth of their goal-category objects; docs/simulator.md, "The success rule"). No frame ever shows such an
+object, so without the check an episode could ask for an object nobody can find, and SPL would measure
+paths against a shortcut to an object that cannot be seen.
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ cheapest spanning tree of the adjacency graph (bathrooms and bedrooms prefer to 
 furniture is placed against walls by per-type recipes, keeping door approaches, a central area and
 a robot-sized path to every door and object free (checked on a 5 cm raster per room).
 
-Houses are 12-20 by 9-14 m with 6-12 rooms. In the first, smaller houses (9-16 by 7-12 m, 5-9 rooms)
-nearest-frontier exploration found 99% of the goals, which left semantic guidance nothing to win.
+Houses are 12-20 by 9-14 m with 6-12 rooms: large enough that the order of the frontiers matters
+(runs/eval/FINDINGS.md, "Speed", says how smaller ones left guidance nothing to win).
 
 Each stage has its module: the floor plan, rooms in 5 cm ticks and their doors (``floorplan.py``); the
 room statistics and furniture recipes (``recipes.py``); furnishing one room (``furnish.py``, its pieces
