@@ -52,8 +52,9 @@ def _cmd_eval_speed(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    from lab.eval.jobs import EvalError, episode_jobs, parse_methods
     from lab.eval.report import write_report
-    from lab.eval.run import EvalError, episode_jobs, parse_methods, run_eval
+    from lab.eval.run import run_eval
 
     out = Path(args.out)
     try:

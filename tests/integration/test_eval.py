@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from lab.eval.jobs import ResultsLog, episode_jobs, parse_methods
 from lab.eval.report import write_report
-from lab.eval.run import ResultsLog, episode_jobs, parse_methods, run_eval
+from lab.eval.run import run_eval
 
 pytestmark = pytest.mark.integration
 

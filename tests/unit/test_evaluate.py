@@ -1,11 +1,11 @@
-"""Method and episode lists of `lfg eval` (lab/eval/run.py)."""
+"""Method and episode lists of `lfg eval` (lab/eval/jobs.py)."""
 
 from __future__ import annotations
 
 import pytest
 
 from lab.cli import build_parser
-from lab.eval.run import EvalError, episode_jobs, parse_methods
+from lab.eval.jobs import EvalError, episode_jobs, parse_methods
 from lab.methods import METHODS, ORACLES
 
 
@@ -60,7 +60,7 @@ def test_house_files_skip_their_episode_files_and_an_empty_folder_is_an_error(tm
 def test_code_version_names_the_commit_and_only_code_changes_mark_it(tmp_path, monkeypatch):
     import subprocess
 
-    from lab.eval import run as evaluate
+    from lab.eval import jobs as evaluate
 
     repo = tmp_path / "repo"
     for folder in ("shared", "runs"):
@@ -92,7 +92,8 @@ def test_code_version_names_the_commit_and_only_code_changes_mark_it(tmp_path, m
 
 
 def test_turns_advance_every_method_together_and_skip_what_is_done(tmp_path):
-    from lab.eval.run import ResultsLog, _iter_pending, run_eval
+    from lab.eval.jobs import ResultsLog, pending_turns
+    from lab.eval.run import run_eval
 
     methods = parse_methods("fbe,lfg")
     jobs = episode_jobs("procedural", 5, 0, None)
@@ -102,7 +103,7 @@ def test_turns_advance_every_method_together_and_skip_what_is_done(tmp_path):
 
     def plan(turn):
         return [(m.label, [jobs.index(j) for j in pending])
-                for m, pending in _iter_pending(methods, jobs, results, turn)]
+                for m, pending in pending_turns(methods, jobs, results, turn)]
 
     assert plan(None) == [("fbe", [0, 1, 3, 4]), ("lfg", [1, 2, 3, 4])]
     assert plan(2) == [("fbe", [0, 1]), ("lfg", [1]), ("fbe", [3]), ("lfg", [2, 3]), ("fbe", [4]), ("lfg", [4])]

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from lab.eval.run import EvalError, episode_jobs
+from lab.eval.jobs import EvalError, episode_jobs
 from lab.methods import ABLATION_METHODS, METHODS, ORACLES, TABLE1_METHODS
 from services.llm.prompts import describe_clusters
 from services.llm.scorer import ClusterScorer
