@@ -37,7 +37,7 @@ def code_version() -> str | None:
         if head.returncode != 0:
             return None
         # the code only: appending to a committed results.jsonl must not mark the next rows as changed code
-        changed = git("status", "--porcelain", "--", "services", "shared", "pyproject.toml").stdout.strip()
+        changed = git("status", "--porcelain", "--", "services", "shared", "lab", "pyproject.toml").stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return head.stdout.strip() + ("+changes" if changed else "")

@@ -63,9 +63,10 @@ def test_code_version_names_the_commit_and_only_code_changes_mark_it(tmp_path, m
     from lab.eval import jobs as evaluate
 
     repo = tmp_path / "repo"
-    for folder in ("shared", "runs"):
+    for folder in ("shared", "lab", "runs"):
         (repo / folder).mkdir(parents=True)
     (repo / "shared" / "a.py").write_text("x = 1\n")
+    (repo / "lab" / "b.py").write_text("y = 1\n")
     (repo / "runs" / "results.jsonl").write_text("{}\n")
 
     def git(*args: str) -> str:
@@ -83,6 +84,10 @@ def test_code_version_names_the_commit_and_only_code_changes_mark_it(tmp_path, m
 
     assert fresh() == head
     (repo / "runs" / "results.jsonl").write_text("{}\n{}\n")  # results appended to a committed file
+    assert fresh() == head
+    (repo / "lab" / "b.py").write_text("y = 2\n")  # the lab runs the oracle and the audit: code too
+    assert fresh() == head + "+changes"
+    (repo / "lab" / "b.py").write_text("y = 1\n")
     assert fresh() == head
     (repo / "shared" / "a.py").write_text("x = 2\n")
     assert fresh() == head + "+changes"
