@@ -28,6 +28,7 @@ SUBCOMMANDS = (
     reports.add_eval_table,
     reports.add_eval_compare,
     evals.add_eval,
+    evals.add_score_auc,
     benchmarks.add_bench_llm,
 )
 

@@ -53,8 +53,19 @@ METHODS: dict[str, Method] = {m.name: m for m in (
 )}
 
 # eval-only methods: their scores come from the ground truth and are published by the benchmark itself
+@dataclass(frozen=True)
+class OracleMethod:
+    negatives: bool  # neg = 1 - pos; else neg = 0, which never steers the robot away from a place
+    target_auc: float | None = None  # None: the truth itself; else truth and noise mixed to this score AUC
+
+
 ORACLE = "oracle"
-ORACLES = (ORACLE, "oracle-positive")
+ORACLE_METHODS: dict[str, OracleMethod] = {
+    ORACLE: OracleMethod(negatives=True),
+    "oracle-positive": OracleMethod(negatives=False),
+    "anti-oracle": OracleMethod(negatives=True, target_auc=0.2),  # confidently wrong: the adversarial case
+}
+ORACLES = tuple(ORACLE_METHODS)
 
 
 def scores_wait_env(wait_s: float) -> dict[str, str]:

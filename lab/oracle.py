@@ -6,6 +6,10 @@ to search (pos = 1, neg = 0) when its centre lies in a room that holds a goal in
 (`oracle`) or neg = 0 (`oracle-positive`, which never steers the robot away from a place). It
 answers on the bus exactly as the LLM service does, so the planner cannot tell the difference.
 
+Scorers of known quality come from the same truth: `noisy_oracle_scores` mixes it with noise so that a
+relevant cluster outscores an irrelevant one with a chosen chance, the score AUC (`oracle@auc0.7`; the
+`anti-oracle` at 0.2 is confidently wrong). They measure how much knowledge the planner turns into gain.
+
 `ScoreAudit` uses the same truth the other way round: it listens to the scores any method's scorer
 publishes and pairs each cluster's last score with its truth, so the benchmark can say how much a
 scorer knows (the report's score AUC), apart from how the planner turned that into a path.
@@ -13,11 +17,15 @@ scorer knows (the report's score AUC), apart from how the planner turned that in
 
 from __future__ import annotations
 
+import hashlib
+import math
 import threading
 import time
+from collections.abc import Sequence
 
 import numpy as np
 import zenoh
+from scipy import stats
 
 from services.sim.episodes import goal_mask
 from services.sim.world import NO_ROOM, World
@@ -56,12 +64,35 @@ def oracle_scores(world: World, goal: str, centers_xy: np.ndarray, radius_m: flo
     return near.astype(np.float64)
 
 
+def noisy_oracle_scores(truth: np.ndarray, keys: Sequence[str], goal: str, target_auc: float,
+                        seed: int = 0) -> np.ndarray:
+    """pos per cluster of known quality: Phi(d (2t - 1) + e) with e ~ N(0, 1) drawn from (seed, goal, cluster key),
+    so that a cluster keeps its draw wherever and whenever it is scored. Two normals d apart on each side of 0
+    put a relevant cluster above an irrelevant one with chance Phi(sqrt(2) d), hence d = Phi^-1(auc) / sqrt(2):
+    0.5 is noise alone, below 0.5 a scorer that is wrong more often than not."""
+    if not 0.0 < target_auc < 1.0:
+        raise ValueError(f"a noisy oracle's AUC lies strictly between 0 and 1, got {target_auc}")
+    separation = float(stats.norm.ppf(target_auc)) / math.sqrt(2.0)
+    noise = np.array([_standard_normal(f"{seed}|{goal}|{key}") for key in keys])
+    signs = np.where(np.asarray(truth, dtype=np.float64) > 0.5, 1.0, -1.0)
+    return stats.norm.cdf(separation * signs + noise)
+
+
+def _standard_normal(text: str) -> float:
+    digest = hashlib.sha256(text.encode()).digest()
+    return float(np.random.default_rng(int.from_bytes(digest[:8], "little")).standard_normal())
+
+
 class OracleScorer:
-    """Answers a robot's cluster sets from the truth of the world set by `prepare` (one episode at a time)."""
+    """Answers a robot's cluster sets from the truth of the world set by `prepare` (one episode at a time):
+    the truth itself, or with `target_auc` the truth mixed with noise to that quality (neg = 1 - pos)."""
 
     def __init__(self, session: zenoh.Session, robot: str, radius_m: float = ORACLE_RADIUS_M,
-                 negatives: bool = True, camera: CameraModel | None = None) -> None:
+                 negatives: bool = True, camera: CameraModel | None = None, target_auc: float | None = None,
+                 seed: int = 0) -> None:
         self.negatives = negatives
+        self.target_auc = target_auc
+        self.seed = seed
         self.camera = camera
         self.robot = robot
         self.radius_m = radius_m
@@ -87,6 +118,9 @@ class OracleScorer:
                 return
             centers = np.array([(c.center_x_m, c.center_y_m) for c in clusters.clusters])
             pos = oracle_scores(world, clusters.goal_category, centers, self.radius_m, self.camera)
+            if self.target_auc is not None:
+                pos = noisy_oracle_scores(pos, [c.key for c in clusters.clusters], clusters.goal_category,
+                                          self.target_auc, self.seed)
             self._seq += 1
             scores = Scores(robot_id=self.robot, seq=self._seq, stamp_s=time.time(), episode_id=clusters.episode_id,
                             frame_id=clusters.frame_id, goal_category=clusters.goal_category, variant="oracle",

@@ -1,4 +1,5 @@
-"""`lfg eval` (the paper's comparison: methods x episodes, results.jsonl and a report) and `lfg eval-speed`."""
+"""`lfg eval` (the paper's comparison: methods x episodes, results.jsonl and a report), `lfg eval-speed` and
+`lfg score-auc` (what a scorer knows, on cluster sets that no path chose)."""
 
 from __future__ import annotations
 
@@ -22,7 +23,8 @@ def add_eval(sub: Subparsers) -> None:
     p = sub.add_parser("eval", help="the paper's comparison: methods x episodes, results.jsonl and a report")
     p.add_argument("--methods", default="fbe,lfg,oracle",
                    help=f"comma separated: {', '.join([*METHODS, *ORACLES])}; NAME@Xm runs it at cluster "
-                        "threshold X m (e.g. lfg@6m)")
+                        "threshold X m (e.g. lfg@6m); oracle@aucA mixes the truth with noise to score AUC A "
+                        "(e.g. oracle@auc0.7)")
     p.add_argument("--world", choices=list(WORLDS), default="procedural")
     p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
     p.add_argument("--episodes", type=int, default=20)
@@ -39,6 +41,45 @@ def add_eval(sub: Subparsers) -> None:
                    help="run the methods in turns of N episodes each, so that a long run stopped at any point has "
                         "about as many episodes of each (default: one method's episodes, then the next's)")
     p.set_defaults(fn=_cmd_eval)
+
+
+def add_score_auc(sub: Subparsers) -> None:
+    p = sub.add_parser("score-auc", help="a scorer's score AUC on every house's whole cluster sets, apart from any "
+                                         "path (scorers without a chat model, and the oracles)")
+    p.add_argument("--methods", default="random,embedding,oracle@auc0.7,anti-oracle")
+    p.add_argument("--world", choices=list(WORLDS), default="procedural")
+    p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
+    p.add_argument("--episodes", type=int, default=50, help="the houses of the eval's first N episodes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cluster-threshold-m", type=float, default=3.0)
+    p.set_defaults(fn=_cmd_score_auc)
+
+
+def _cmd_score_auc(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from lab.eval.jobs import EvalError, episode_jobs, parse_methods
+    from lab.eval.replay import replay_auc, replay_sets
+    from services.sim.worlds import load_world
+    from shared.config import SimSettings
+
+    try:
+        methods = parse_methods(args.methods)
+        houses = Path(args.houses) if args.houses else None
+        if args.world == "gibson" and houses is None:
+            houses = Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap"))
+        jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
+        camera = SimSettings().camera()
+        sets = []
+        for world, house, seed in tqdm(dict.fromkeys((j.world, j.house, j.seed) for j in jobs), desc="houses"):
+            loaded = load_world(world, house, seed, houses or Path("."))
+            sets += replay_sets(loaded.name, loaded.world, args.cluster_threshold_m, camera)
+        figures = replay_auc(methods, sets, args.seed)
+    except EvalError as exc:
+        raise SystemExit(f"lfg score-auc: {exc}") from None
+    for label, auc in figures.items():
+        print(json.dumps({"method": label, "world": args.world, "sets": len(sets), **auc}), flush=True)
+    return 0
 
 
 def _cmd_eval_speed(args: argparse.Namespace) -> int:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
-from lab.methods import METHODS, ORACLES, method
+from lab.methods import METHODS, ORACLE, ORACLE_METHODS, ORACLES, method
 from lab.stack import REPO_ROOT, ROBOT_SERVICES, services_for
 from services.sim.worlds import (
     WorldKind,
@@ -22,7 +22,8 @@ from services.sim.worlds import (
 
 log = logging.getLogger(__name__)
 
-_THRESHOLD = re.compile(r"^(?P<name>[a-z-]+)@(?P<metres>\d+(\.\d+)?)m$")
+# NAME, NAME@Xm (its cluster threshold), oracle@aucA (truth mixed with noise to score AUC A), oracle@aucA@Xm
+_LABEL = re.compile(r"^(?P<name>[a-z-]+)(@auc(?P<auc>[0-9]*\.?[0-9]+))?(@(?P<metres>[0-9]+(\.[0-9]+)?)m)?$")
 
 
 @functools.lru_cache(maxsize=1)
@@ -54,6 +55,7 @@ class EvalMethod:
     label: str
     name: str
     cluster_threshold_m: float | None
+    target_auc: float | None = None  # an oracle's: None for the truth itself
 
     @property
     def scored(self) -> bool:
@@ -76,18 +78,26 @@ class EvalMethod:
 
 
 def parse_methods(spec: str, cluster_threshold_m: float | None = None) -> list[EvalMethod]:
-    methods = []
-    for label in (part.strip() for part in spec.split(",")):
-        if not label:
-            continue
-        match = _THRESHOLD.match(label)
-        name, threshold = (match["name"], float(match["metres"])) if match else (label, cluster_threshold_m)
-        if name not in ORACLES and name not in METHODS:
-            raise EvalError(f"unknown method {name!r}; known: {', '.join([*METHODS, *ORACLES])}")
-        methods.append(EvalMethod(label, name, threshold))
+    methods = [_parse_method(label, cluster_threshold_m) for label in (p.strip() for p in spec.split(",")) if label]
     if not methods:
         raise EvalError("no methods given")
     return methods
+
+
+def _parse_method(label: str, cluster_threshold_m: float | None) -> EvalMethod:
+    match = _LABEL.match(label)
+    name = match["name"] if match else label
+    if name not in ORACLES and name not in METHODS:
+        raise EvalError(f"unknown method {name!r}; known: {', '.join([*METHODS, *ORACLES])}")
+    threshold = float(match["metres"]) if match["metres"] else cluster_threshold_m
+    target_auc = ORACLE_METHODS[name].target_auc if name in ORACLES else None
+    if match["auc"]:
+        if name != ORACLE:
+            raise EvalError(f"{label!r}: only the oracle takes a score AUC (oracle@auc0.7)")
+        target_auc = float(match["auc"])
+        if not 0.0 < target_auc < 1.0:
+            raise EvalError(f"{label!r}: a noisy oracle's score AUC lies strictly between 0 and 1")
+    return EvalMethod(label, name, threshold, target_auc)
 
 
 @dataclass(frozen=True)

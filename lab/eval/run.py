@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from lab.episode_client import EpisodeRecorder, run_episode
 from lab.eval.jobs import EpisodeJob, EvalError, EvalMethod, ResultsLog, code_version, pending_turns
-from lab.methods import ORACLE, ORACLES, scores_wait_env
+from lab.methods import ORACLE_METHODS, ORACLES, scores_wait_env
 from lab.stack import Stack
 from services.sim.worlds import (
     load_world,
@@ -81,7 +81,8 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
             if m.name in ORACLES:
                 from lab.oracle import OracleScorer
 
-                oracle = OracleScorer(session, stack.robot_id, negatives=m.name == ORACLE, camera=camera)
+                oracle = OracleScorer(session, stack.robot_id, negatives=ORACLE_METHODS[m.name].negatives,
+                                      camera=camera, target_auc=m.target_auc)
             if m.scored:
                 from lab.oracle import ScoreAudit
 

@@ -47,6 +47,11 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
     return summary
 
 
+def is_threshold_sweep(method: str) -> bool:
+    """A method run at a cluster threshold of its own ("lfg@6m", "oracle@auc0.7@2m"; not "oracle@auc0.7")."""
+    return _THRESHOLD_SUFFIX.search(method) is not None
+
+
 def _threshold_of(method: str, rows: Sequence[dict]) -> float | None:
     """The sweep's cluster threshold: the rows' own value if they agree, else the name's "@3m" suffix."""
     recorded = {row.get("cluster_threshold_m") for row in rows} - {None}

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from lab.eval.results import EvalReportError
 from lab.eval.stats import Interval
-from lab.eval.summary import WorldFigures, record_order, world_figures
+from lab.eval.summary import WorldFigures, is_threshold_sweep, record_order, world_figures
 from lab.methods import ABLATION_METHODS, PAPER_HM3D, TABLE1_METHODS
 
 _MISSING = "—"
@@ -77,7 +77,7 @@ def _methods_section(summary: dict[str, dict], deltas: DeltaColumns) -> list[str
 
 def _ablations_section(summary: dict[str, dict], deltas: DeltaColumns) -> list[str]:
     """lfg beside its ablations, and every method outside the paper's tables (but not a sweep's)."""
-    others = [m for m in summary if m not in TABLE1_METHODS and m not in ABLATION_METHODS and not _is_sweep(m)]
+    others = [m for m in summary if m not in TABLE1_METHODS and m not in ABLATION_METHODS and not is_threshold_sweep(m)]
     methods = [m for m in ("lfg", *ABLATION_METHODS) if m in summary] + others
     if not [m for m in methods if m != "lfg"]:
         return []
@@ -94,7 +94,7 @@ def _ablations_section(summary: dict[str, dict], deltas: DeltaColumns) -> list[s
 
 def _sweep_section(summary: dict[str, dict], deltas: DeltaColumns) -> list[str]:
     """The NAME@Xm methods, grouped by NAME in order of appearance and sorted by threshold within."""
-    sweep = [m for m in summary if _is_sweep(m)]
+    sweep = [m for m in summary if is_threshold_sweep(m)]
     if not sweep:
         return []
     order = list({m.split("@", 1)[0]: None for m in sweep})
@@ -209,10 +209,6 @@ def _paper(method: str, *keys: str) -> str:
     if not any(key in figures for key in keys):
         return _MISSING
     return " / ".join(f"{figures[key]:.1f}" if key in figures else _MISSING for key in keys)
-
-
-def _is_sweep(method: str) -> bool:
-    return "@" in method
 
 
 def _cached(s: dict) -> str:
