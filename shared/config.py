@@ -138,6 +138,7 @@ class MappingSettings(ServiceSettings):
 
 
 PlannerPolicy = Literal["fbe", "lfg", "greedy"]
+PlannerRule = Literal["paper", "robust"]  # the rows of services/planner/scoring.py's RULES
 
 
 class PlannerSettings(ServiceSettings):
@@ -150,6 +151,12 @@ class PlannerSettings(ServiceSettings):
     w_pos: float = 300.0
     w_neg: float = 150.0
     delta_m: float = Field(2.0, ge=0, description="language influence threshold")
+    rule: PlannerRule = Field("paper", description="how scores enter h(f): paper (w_pos pos - w_neg neg metres "
+                              "of bonus) or robust (a bounded preference; docs/method.md, \"Planner rules\")")
+    robust_gain: float = Field(0.5, ge=0, lt=1, description="robust: the best-scored frontier looks this "
+                               "fraction nearer, the worst this fraction farther")
+    robust_detour_m: float = Field(5.0, ge=0, description="robust: never a frontier farther than the nearest "
+                                   "by more than this")
     robot_radius_m: float = Field(ROBOT_RADIUS_M, gt=0)
     inflation_margin_m: float = Field(0.05, ge=0)
     path_clearance_weight: float = Field(2.0, ge=0, description="extra cost per metre next to obstacles "

@@ -13,6 +13,7 @@ from typing import Any
 
 from lab.commands import Subparsers
 from lab.methods import METHODS, method, scores_wait_env
+from services.planner.scoring import RULES
 from services.sim.worlds import WORLDS
 from shared.config import BusSettings, SimSettings
 
@@ -62,6 +63,8 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
                    help="fbe; lfg and its ablations start the LLM service too (LFG_LLM_* settings)")
     p.add_argument("--scores-wait-s", type=float, default=None,
                    help="lockstep: how long a step may wait for the scores of new clusters (default 0)")
+    p.add_argument("--rule", choices=list(RULES), default=None,
+                   help="how the planner turns scores into h(f) (default LFG_PLANNER_RULE, paper)")
     p.add_argument("--world", choices=list(WORLDS), default="procedural")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--house", default=None, help="Gibson scene name or house file path")
@@ -125,6 +128,8 @@ def _stack_env(args: argparse.Namespace) -> dict[str, str]:
     env = {**chosen.env(), "LFG_LOG_LEVEL": os.environ.get("LFG_LOG_LEVEL", "INFO")}
     if getattr(args, "scores_wait_s", None) is not None:
         env.update(scores_wait_env(args.scores_wait_s))
+    if getattr(args, "rule", None):
+        env["LFG_PLANNER_RULE"] = args.rule
     if getattr(args, "frame_size", None):
         width, height = args.frame_size.lower().split("x")
         env["LFG_SIM_FRAME_WIDTH_PX"], env["LFG_SIM_FRAME_HEIGHT_PX"] = width, height

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from lab.commands import Subparsers
 from lab.methods import METHODS, ORACLES
+from services.planner.scoring import RULES
 from services.sim.worlds import WORLDS
 
 
@@ -24,7 +25,10 @@ def add_eval(sub: Subparsers) -> None:
     p.add_argument("--methods", default="fbe,lfg,oracle",
                    help=f"comma separated: {', '.join([*METHODS, *ORACLES])}; NAME@Xm runs it at cluster "
                         "threshold X m (e.g. lfg@6m); oracle@aucA mixes the truth with noise to score AUC A "
-                        "(e.g. oracle@auc0.7)")
+                        "(e.g. oracle@auc0.7); NAME+RULE runs it under a planner rule (e.g. random+robust)")
+    p.add_argument("--rule", choices=list(RULES), default=None,
+                   help="the planner rule of every method without a +RULE of its own; a rule other than paper "
+                        "is added to their names (random+robust)")
     p.add_argument("--world", choices=list(WORLDS), default="procedural")
     p.add_argument("--houses", default=None, help="gibson: folder of <Scene>.npz; file: folder of house files")
     p.add_argument("--episodes", type=int, default=20)
@@ -99,7 +103,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     try:
-        methods = parse_methods(args.methods, args.cluster_threshold_m)
+        methods = parse_methods(args.methods, args.cluster_threshold_m, args.rule)
         houses = Path(args.houses) if args.houses else None
         if args.world == "gibson" and houses is None:
             houses = Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap"))

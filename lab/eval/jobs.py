@@ -3,6 +3,7 @@ results log that a rerun resumes from."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import logging
@@ -14,16 +15,21 @@ from typing import Any, Iterator
 
 from lab.methods import METHODS, ORACLE, ORACLE_METHODS, ORACLES, method
 from lab.stack import REPO_ROOT, ROBOT_SERVICES, services_for
+from services.planner.scoring import RULES
 from services.sim.worlds import (
     WorldKind,
     WorldRequestError,
     world_kind,
 )
+from shared.config import PlannerSettings
 
 log = logging.getLogger(__name__)
 
-# NAME, NAME@Xm (its cluster threshold), oracle@aucA (truth mixed with noise to score AUC A), oracle@aucA@Xm
-_LABEL = re.compile(r"^(?P<name>[a-z-]+)(@auc(?P<auc>[0-9]*\.?[0-9]+))?(@(?P<metres>[0-9]+(\.[0-9]+)?)m)?$")
+# NAME, NAME@Xm (its cluster threshold), oracle@aucA (truth mixed with noise to score AUC A), oracle@aucA@Xm,
+# each with +RULE (the planner rule it runs under)
+_LABEL = re.compile(r"^(?P<name>[a-z-]+)(@auc(?P<auc>[0-9]*\.?[0-9]+))?(@(?P<metres>[0-9]+(\.[0-9]+)?)m)?"
+                    r"(\+(?P<rule>[a-z]+))?$")
+DEFAULT_RULE = PlannerSettings.model_fields["rule"].default
 
 
 @functools.lru_cache(maxsize=1)
@@ -56,6 +62,7 @@ class EvalMethod:
     name: str
     cluster_threshold_m: float | None
     target_auc: float | None = None  # an oracle's: None for the truth itself
+    rule: str | None = None  # the planner rule; None: the planner's setting
 
     @property
     def scored(self) -> bool:
@@ -74,14 +81,29 @@ class EvalMethod:
             env["LFG_PLANNER_SCORES_WAIT_S"] = "0"
         if self.cluster_threshold_m is not None:
             env["LFG_MAPPING_CLUSTER_THRESHOLD_M"] = str(self.cluster_threshold_m)
+        if self.rule is not None:
+            env["LFG_PLANNER_RULE"] = self.rule
         return env
 
 
-def parse_methods(spec: str, cluster_threshold_m: float | None = None) -> list[EvalMethod]:
+def parse_methods(spec: str, cluster_threshold_m: float | None = None, rule: str | None = None) -> list[EvalMethod]:
+    """The methods of a comma-separated list; `rule` is the planner rule of those that use scores and have no
+    +RULE of their own, named in their labels unless it is the default one (FBE is the same under any)."""
     methods = [_parse_method(label, cluster_threshold_m) for label in (p.strip() for p in spec.split(",")) if label]
+    if rule is not None:
+        methods = [_under_rule(m, rule) for m in methods]
     if not methods:
         raise EvalError("no methods given")
     return methods
+
+
+def _under_rule(m: EvalMethod, rule: str) -> EvalMethod:
+    if m.rule is not None or not m.scored:
+        return m
+    if rule not in RULES:
+        raise EvalError(f"no planner rule {rule!r}; known: {', '.join(RULES)}")
+    label = m.label if rule == DEFAULT_RULE else f"{m.label}+{rule}"
+    return dataclasses.replace(m, label=label, rule=rule)
 
 
 def _parse_method(label: str, cluster_threshold_m: float | None) -> EvalMethod:
@@ -97,7 +119,9 @@ def _parse_method(label: str, cluster_threshold_m: float | None) -> EvalMethod:
         target_auc = float(match["auc"])
         if not 0.0 < target_auc < 1.0:
             raise EvalError(f"{label!r}: a noisy oracle's score AUC lies strictly between 0 and 1")
-    return EvalMethod(label, name, threshold, target_auc)
+    if match["rule"] and match["rule"] not in RULES:
+        raise EvalError(f"{label!r}: no planner rule {match['rule']!r}; known: {', '.join(RULES)}")
+    return EvalMethod(label, name, threshold, target_auc, match["rule"])
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,9 @@ class DecisionParams:
 
     @classmethod
     def from_settings(cls, s: PlannerSettings) -> DecisionParams:
-        return cls(s.policy, ScoringParams(w_pos=s.w_pos, w_neg=s.w_neg, delta_m=s.delta_m),
+        scoring = ScoringParams(w_pos=s.w_pos, w_neg=s.w_neg, delta_m=s.delta_m, rule=s.rule,
+                                robust_gain=s.robust_gain, robust_detour_m=s.robust_detour_m)
+        return cls(s.policy, scoring,
                    Inflation(s.robot_radius_m, s.inflation_margin_m, s.path_clearance_weight, s.path_clearance_band_m),
                    s.lookahead_m, s.turn_threshold_deg, s.target_reached_m, int(np.ceil(360.0 / s.turn_deg)))
 

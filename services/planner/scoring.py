@@ -7,6 +7,12 @@ geodesic distance from the agent p to the nearest reachable cell of f (pathing.D
 the cluster association uses straight-line distance from that cell to the cluster centre, as the
 paper's getClosestCluster does. With no clusters, or clusters the LLM has not scored yet (pos =
 neg = NaN, counted as 0), argmax h is the nearest frontier: plain frontier-based exploration.
+
+That is the `paper` rule. The `robust` rule (docs/method.md, "Planner rules") turns the same scores into a
+bounded preference instead of a bonus in metres: each frontier's distance is shrunk or stretched by how its
+cluster's score compares with the other candidates' (at most by the factor 1 -+ gain), and no frontier
+farther than the nearest by more than the detour budget is taken. Scores that do not tell the clusters
+apart leave nearest-frontier exploration unchanged.
 """
 
 from __future__ import annotations
@@ -22,6 +28,8 @@ from shared.geometry import GridSpec
 W_POS = 300.0  # paper, "Instantiating LFG"
 W_NEG = 150.0
 DELTA_M = 2.0
+ROBUST_GAIN = 0.5  # the best-scored frontier looks this much nearer, the worst this much farther
+ROBUST_DETOUR_M = 5.0  # never a frontier farther than the nearest by more than this
 TURN_BACK_MIN_SHIFT_M = 1.0  # a target moved less than this is the same place, refined
 
 
@@ -36,6 +44,9 @@ class ScoringParams:
     w_pos: float = W_POS
     w_neg: float = W_NEG
     delta_m: float = DELTA_M
+    rule: str = "paper"  # a row of RULES
+    robust_gain: float = ROBUST_GAIN
+    robust_detour_m: float = ROBUST_DETOUR_M
 
 
 @dataclass(frozen=True)
@@ -76,6 +87,28 @@ def frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluste
     return np.where(near, language, 0.0) - dist_m
 
 
+def robust_frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
+                           params: ScoringParams = ScoringParams()) -> np.ndarray:
+    """h(f) = -dist(f) (1 - gain s(f)) for the candidates, the frontiers within the detour budget of the
+    nearest; -inf for the others. s(f) in [-1, 1] is the language value w_pos pos - w_neg neg of f's cluster
+    (if scored and within delta) minus the mean value of the candidates that have one, over their range; 0
+    for the others, and everywhere when the values do not differ."""
+    dist_m = np.asarray(dist_m, dtype=np.float64)
+    candidate = dist_m <= (np.min(dist_m) if dist_m.size else np.inf) + params.robust_detour_m
+    value = params.w_pos * np.asarray(pos, dtype=np.float64) - params.w_neg * np.asarray(neg, dtype=np.float64)
+    valued = candidate & np.isfinite(value) & (np.asarray(cluster_dist_m, dtype=np.float64) < params.delta_m)
+    relative = np.zeros_like(dist_m)
+    if valued.any():
+        spread = float(value[valued].max() - value[valued].min())
+        if spread > 0.0:
+            relative[valued] = (value[valued] - value[valued].mean()) / spread
+    return np.where(candidate, -dist_m * (1.0 - params.robust_gain * relative), -np.inf)
+
+
+# the rules that turn language scores into h(f), by PlannerSettings.rule
+RULES = {"paper": frontier_scores, "robust": robust_frontier_scores}
+
+
 def choose_frontier(
     frontier_cells: list[np.ndarray],
     field: DistanceField,
@@ -102,15 +135,15 @@ def choose_frontier(
     # getClosestCluster: straight-line from each frontier's target cell to the cluster centres.
     nearest = np.full(n_frontiers, -1, dtype=np.int64)
     cluster_dist = np.full(n_frontiers, np.inf)
-    frontier_pos = np.zeros(n_frontiers)
-    frontier_neg = np.zeros(n_frontiers)
+    frontier_pos = np.full(n_frontiers, np.nan)
+    frontier_neg = np.full(n_frontiers, np.nan)
     if len(centers):
         target_x, target_y = spec.cell_to_world(target_cells[:, 0], target_cells[:, 1])
         gap2 = (target_x[:, None] - centers[None, :, 0]) ** 2 + (target_y[:, None] - centers[None, :, 1]) ** 2
         nearest = np.argmin(gap2, axis=1)
         cluster_dist = np.where(reachable, np.sqrt(gap2[np.arange(n_frontiers), nearest]), np.inf)
         frontier_pos, frontier_neg = pos[nearest], neg[nearest]
-    h = np.where(reachable, frontier_scores(frontier_dist, frontier_pos, frontier_neg, cluster_dist, params),
+    h = np.where(reachable, RULES[params.rule](frontier_dist, frontier_pos, frontier_neg, cluster_dist, params),
                  -np.inf)
     index = int(np.argmax(h))  # first maximum: lower index wins ties
     cluster_index = int(nearest[index]) if cluster_dist[index] < params.delta_m else -1
