@@ -77,7 +77,7 @@ eval-llm: $(STAMP)
 
 # A change that must not alter what the robot does (a refactor) is checked against the record: FBE, the oracle
 # and the embedding scorer on the record's first CHECK_EPISODES episodes of each world, rerun with the record's
-# settings into runs/eval-check and compared field by field with its rows (lfg eval-compare; about 15 min).
+# settings into runs/eval-check and compared field by field with its rows (lfg eval-compare; about 8 min).
 CHECK_EPISODES ?= 20
 CHECK_METHODS ?= fbe,oracle,embedding
 eval-check: $(STAMP)
