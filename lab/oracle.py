@@ -17,7 +17,6 @@ scorer knows (the report's score AUC), apart from how the planner turned that in
 
 from __future__ import annotations
 
-import hashlib
 import math
 import threading
 import time
@@ -27,6 +26,7 @@ import numpy as np
 import zenoh
 from scipy import stats
 
+from services.llm.scorers.random_scores import rng_for
 from services.sim.episodes import goal_mask
 from services.sim.world import NO_ROOM, World
 from shared.geometry import CameraModel
@@ -73,14 +73,9 @@ def noisy_oracle_scores(truth: np.ndarray, keys: Sequence[str], goal: str, targe
     if not 0.0 < target_auc < 1.0:
         raise ValueError(f"a noisy oracle's AUC lies strictly between 0 and 1, got {target_auc}")
     separation = float(stats.norm.ppf(target_auc)) / math.sqrt(2.0)
-    noise = np.array([_standard_normal(f"{seed}|{goal}|{key}") for key in keys])
+    noise = np.array([rng_for(f"{seed}|{goal}|{key}").standard_normal() for key in keys])
     signs = np.where(np.asarray(truth, dtype=np.float64) > 0.5, 1.0, -1.0)
     return stats.norm.cdf(separation * signs + noise)
-
-
-def _standard_normal(text: str) -> float:
-    digest = hashlib.sha256(text.encode()).digest()
-    return float(np.random.default_rng(int.from_bytes(digest[:8], "little")).standard_normal())
 
 
 class OracleScorer:

@@ -11,6 +11,12 @@ from services.llm.prompts import ClusterDescription
 from services.llm.scorers.base import OnReply, ScoringTools, SetScores
 
 
+def rng_for(text: str) -> np.random.Generator:
+    """A generator seeded by a text: the same text always draws the same numbers."""
+    digest = hashlib.sha256(text.encode()).digest()
+    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+
+
 class RandomScorer:
     def __init__(self, tools: ScoringTools) -> None:
         self.tools = tools
@@ -20,8 +26,7 @@ class RandomScorer:
                       on_reply: OnReply | None = None) -> SetScores:
         pos, neg = [], []
         for cluster in clusters:
-            digest = hashlib.sha256(f"{self.tools.sampling.seed}|{goal}|{cluster.text}".encode()).digest()
-            p, n = np.random.default_rng(int.from_bytes(digest[:8], "little")).random(2)
+            p, n = rng_for(f"{self.tools.sampling.seed}|{goal}|{cluster.text}").random(2)
             pos.append(float(p))
             neg.append(float(n))
         return SetScores([c.key for c in clusters], pos, neg)
