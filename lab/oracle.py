@@ -78,6 +78,16 @@ def noisy_oracle_scores(truth: np.ndarray, keys: Sequence[str], goal: str, targe
     return stats.norm.cdf(separation * signs + noise)
 
 
+def oracle_answer(truth: np.ndarray, keys: Sequence[str], goal: str, negatives: bool = True,
+                  target_auc: float | None = None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(pos, neg) per cluster from its truth: the truth itself, or with `target_auc` mixed with noise to that
+    quality; neg = 1 - pos, or 0 without negatives."""
+    pos = np.asarray(truth, dtype=np.float64)
+    if target_auc is not None:
+        pos = noisy_oracle_scores(pos, keys, goal, target_auc, seed)
+    return pos, (1.0 - pos) if negatives else np.zeros_like(pos)
+
+
 class OracleScorer:
     """Answers a robot's cluster sets from the truth of the world set by `prepare` (one episode at a time):
     the truth itself, or with `target_auc` the truth mixed with noise to that quality (neg = 1 - pos)."""
@@ -112,16 +122,15 @@ class OracleScorer:
             if world is None or clusters.goal_category is None or not clusters.clusters:
                 return
             centers = np.array([(c.center_x_m, c.center_y_m) for c in clusters.clusters])
-            pos = oracle_scores(world, clusters.goal_category, centers, self.radius_m, self.camera)
-            if self.target_auc is not None:
-                pos = noisy_oracle_scores(pos, [c.key for c in clusters.clusters], clusters.goal_category,
-                                          self.target_auc, self.seed)
+            truth = oracle_scores(world, clusters.goal_category, centers, self.radius_m, self.camera)
+            pos, neg = oracle_answer(truth, [c.key for c in clusters.clusters], clusters.goal_category,
+                                     self.negatives, self.target_auc, self.seed)
             self._seq += 1
             scores = Scores(robot_id=self.robot, seq=self._seq, stamp_s=time.time(), episode_id=clusters.episode_id,
                             frame_id=clusters.frame_id, goal_category=clusters.goal_category, variant="oracle",
                             set_key=clusters.set_key(),
-                            scores=[ClusterScore(key=c.key, pos=float(p), neg=float(1.0 - p) if self.negatives else 0.0)
-                                    for c, p in zip(clusters.clusters, pos)])
+                            scores=[ClusterScore(key=c.key, pos=float(p), neg=float(n))
+                                    for c, p, n in zip(clusters.clusters, pos, neg)])
             self._publisher.put(encode(scores))
 
     def close(self) -> None:

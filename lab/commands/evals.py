@@ -69,9 +69,7 @@ def _cmd_score_auc(args: argparse.Namespace) -> int:
 
     try:
         methods = parse_methods(args.methods)
-        houses = Path(args.houses) if args.houses else None
-        if args.world == "gibson" and houses is None:
-            houses = Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap"))
+        houses = _houses_dir(args)
         jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
         camera = SimSettings().camera()
         sets = []
@@ -84,6 +82,14 @@ def _cmd_score_auc(args: argparse.Namespace) -> int:
     for label, auc in figures.items():
         print(json.dumps({"method": label, "world": args.world, "sets": len(sets), **auc}), flush=True)
     return 0
+
+
+def _houses_dir(args: argparse.Namespace) -> Path | None:
+    """--houses, or for Gibson the sim's map folder."""
+    if args.houses:
+        return Path(args.houses)
+    return Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap")) if args.world == "gibson" \
+        else None
 
 
 def _cmd_eval_speed(args: argparse.Namespace) -> int:
@@ -104,9 +110,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     out = Path(args.out)
     try:
         methods = parse_methods(args.methods, args.cluster_threshold_m, args.rule)
-        houses = Path(args.houses) if args.houses else None
-        if args.world == "gibson" and houses is None:
-            houses = Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap"))
+        houses = _houses_dir(args)
         jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
         run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps,
                  topology=args.topology, plot_episodes=args.plot_episodes, turn=args.turn)

@@ -15,11 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lab import methods as method_table
 from lab.eval.jobs import EvalError, EvalMethod
 from lab.eval.stats import score_auc
-from lab.methods import ORACLE_METHODS, ORACLES
-from lab.oracle import ORACLE_RADIUS_M, noisy_oracle_scores, oracle_scores
+from lab.methods import ORACLE_METHODS, ORACLES, method
+from lab.oracle import ORACLE_RADIUS_M, oracle_answer, oracle_scores
 from services.llm.prompts import describe_clusters
 from services.llm.scorer import ClusterScorer
 from services.llm.scorers import scorer_row
@@ -44,14 +43,19 @@ class ReplaySet:
 
 
 def instance_centres(world: World) -> dict[int, tuple[float, float]]:
-    """The centre of each object instance's cells, in world metres."""
+    """The centre of each object instance's cells, in world metres (one pass over the raster)."""
     ids = world.surface.ravel()
-    rows, cols = np.divmod(np.arange(ids.size), world.grid.cols)
+    on_object = ids >= 1
+    rows, cols = np.divmod(np.flatnonzero(on_object), world.grid.cols)
+    length = int(ids.max()) + 1 if on_object.any() else 1
+    counts = np.bincount(ids[on_object], minlength=length)
+    row_sum = np.bincount(ids[on_object], weights=rows, minlength=length)
+    col_sum = np.bincount(ids[on_object], weights=cols, minlength=length)
     centres = {}
     for instance_id in world.instances:
-        cells = ids == instance_id
-        if cells.any():
-            x, y = world.grid.cell_to_world(rows[cells].mean(), cols[cells].mean())
+        if instance_id < length and counts[instance_id]:
+            x, y = world.grid.cell_to_world(row_sum[instance_id] / counts[instance_id],
+                                            col_sum[instance_id] / counts[instance_id])
             centres[instance_id] = (float(x), float(y))
     return centres
 
@@ -79,17 +83,17 @@ def replay_sets(house: str, world: World, threshold_m: float, camera: CameraMode
 class ReplayScorer:
     """pos and neg per cluster of a replay set, for a method that needs no chat model."""
 
-    def __init__(self, method: EvalMethod, seed: int = 0) -> None:
-        self.method = method
+    def __init__(self, chosen: EvalMethod, seed: int = 0) -> None:
+        self.chosen = chosen
         self.seed = seed
         self.scorer: ClusterScorer | None = None
-        if method.name not in ORACLES:
-            variant = method_table.method(method.name).variant
+        if chosen.name not in ORACLES:
+            variant = method(chosen.name).variant
             if variant is None:
-                raise EvalError(f"{method.label!r} publishes no scores")
+                raise EvalError(f"{chosen.label!r} publishes no scores")
             needs = scorer_row(variant).needs
             if needs == "chat":
-                raise EvalError(f"{method.label!r} needs a chat model, which lfg score-auc does not run")
+                raise EvalError(f"{chosen.label!r} needs a chat model, which lfg score-auc does not run")
             self.scorer = ClusterScorer(variant, None, "none",
                                         embedder=EmbeddingScorer() if needs == "embedding" else None)
 
@@ -103,12 +107,8 @@ class ReplayScorer:
         return pos_neg[:, 0], pos_neg[:, 1]
 
     def _oracle(self, replay: ReplaySet) -> tuple[np.ndarray, np.ndarray]:
-        spec = ORACLE_METHODS[self.method.name]
-        pos = replay.truth.astype(np.float64)
-        if self.method.target_auc is not None:
-            pos = noisy_oracle_scores(pos, [c.key for c in replay.clusters], replay.goal, self.method.target_auc,
-                                      self.seed)
-        return pos, (1.0 - pos) if spec.negatives else np.zeros_like(pos)
+        return oracle_answer(replay.truth, [c.key for c in replay.clusters], replay.goal,
+                             ORACLE_METHODS[self.chosen.name].negatives, self.chosen.target_auc, self.seed)
 
 
 def replay_rows(method: EvalMethod, sets: Iterable[ReplaySet], seed: int = 0) -> list[dict]:

@@ -67,8 +67,8 @@ class LlmService(ServiceShell):
 
     def __init__(self, settings: LlmSettings) -> None:
         self.settings = settings
-        uses_embedding = scorer_row(settings.variant).needs == "embedding"
-        self.embedding_settings = checked_embedding_settings() if uses_embedding else None
+        self.needs = scorer_row(settings.variant).needs
+        self.embedding_settings = checked_embedding_settings() if self.needs == "embedding" else None
         self.robots: dict[str, _RobotQueue] = {}
         self.embedded: EmbeddedLlamaServer | None = None
         self.client: OpenAIChatClient | None = None
@@ -94,13 +94,12 @@ class LlmService(ServiceShell):
         self.set_seconds = Histogram("lfg_llm_set_seconds", "Time to score one cluster set",
                                      buckets=(0.01, 0.1, 0.5, 1, 2, 5, 10, 20, 60, 120), registry=r)
         self.in_flight = Gauge("lfg_llm_sets_in_flight", "Cluster sets being scored now", registry=r)
-        needs = scorer_row(s.variant).needs
         embedder = None
-        if needs == "embedding":
+        if self.needs == "embedding":
             embedder = load_embedding_scorer(self.embedding_settings)
             model_name = embedder.model_name
         else:
-            model_name = self._start_backend(r) if needs == "chat" else "none"
+            model_name = self._start_backend(r) if self.needs == "chat" else "none"
         self.cache = AnswerCache(s.cache_path)
         self.scorer = ClusterScorer(
             s.variant, self.client, model_name,

@@ -4,6 +4,7 @@ the reports and the benchmark's episode lists all follow them."""
 from __future__ import annotations
 
 import asyncio
+import time
 from pathlib import Path
 
 import pytest
@@ -16,8 +17,10 @@ from services.llm.scorer import ClusterScorer
 from services.llm.scorers import SCORERS
 from services.llm.scorers.base import SamplingSettings, ScoringTools
 from services.llm.settings import LlmSettings
+from services.sim.service import EpisodeRequestError, SimService
 from services.sim.worlds import WORLDS, WorldRequestError, load_world, seeded
-from shared.messages import ClusterInfo
+from shared.config import SimSettings
+from shared.messages import ClusterInfo, EpisodeRequest, encode
 
 
 def test_every_scorer_of_the_table_is_a_method_and_a_valid_setting():
@@ -62,6 +65,9 @@ def test_only_the_generated_world_is_made_by_its_seed():
 def test_an_unknown_world_is_refused_by_the_sim_and_the_benchmark(tmp_path):
     with pytest.raises(WorldRequestError, match="unknown world kind 'moon'; known: procedural, gibson, file"):
         load_world("moon", None, 0, tmp_path)
+    request = encode(EpisodeRequest(robot_id="r1", seq=1, stamp_s=time.time(), world="moon", seed=0))
+    with pytest.raises(EpisodeRequestError, match="unknown world kind 'moon'; known: procedural"):
+        SimService(SimSettings()).on_episode_request(request)  # the wire takes the name, the sim's table not
     with pytest.raises(EvalError, match="unknown world kind 'moon'"):
         episode_jobs("moon", 1, 0, tmp_path)
 
