@@ -57,9 +57,10 @@ def test_each_row_builds_its_scorer_from_the_tools():
     assert SCORERS["ask"].factory(tools).samples == 1 and SCORERS["lfg"].factory(tools).samples == 7
 
 
-def test_only_the_generated_world_is_made_by_its_seed():
-    assert [kind for kind in WORLDS if seeded(kind)] == ["procedural"]
+def test_only_the_generated_worlds_are_made_by_their_seed():
+    assert [kind for kind in WORLDS if seeded(kind)] == ["procedural", "rich"]
     assert load_world("procedural", None, 3, Path(".")).name == load_world("procedural", None, 3, Path("x")).name
+    assert load_world("rich", None, 3, Path(".")).name == "rich-3"
 
 
 def test_an_unknown_world_is_refused_by_the_sim_and_the_benchmark(tmp_path):

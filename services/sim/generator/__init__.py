@@ -21,7 +21,8 @@ as boxes in ``footprints.py``). This module holds the parameters and assembles t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -35,8 +36,14 @@ from services.sim.generator.floorplan import (
     room_layout,
     room_polygon,
 )
+from services.sim.generator.footprints import Placed
 from services.sim.generator.furnish import RoomFurnisher
-from services.sim.generator.recipes import EXTRA_ROOM_TYPES, REQUIRED_ROOM_TYPES, ROOM_RECIPES
+from services.sim.generator.recipes import (
+    EXTRA_ROOM_TYPES,
+    REQUIRED_ROOM_TYPES,
+    ROOM_RECIPES,
+    FurnitureRule,
+)
 from services.sim.house import Door, House, HouseObject, Room
 from services.sim.house_checks import validate_house
 from shared.geometry import ROBOT_RADIUS_M
@@ -93,27 +100,44 @@ class GeneratorParams:
 # Assembly
 
 
-def _try_house(rng: np.random.Generator, name: str, p: GeneratorParams) -> House | None:
+@dataclass(frozen=True)
+class HouseStyle:
+    """What sets a kind of house apart from the shared pipeline: its room types, each room's recipe, and the
+    pieces a furnished room adds (rich.py's items on furniture). The procedural default draws nothing extra
+    from the generator, so its houses stay what they were for every seed."""
+
+    required_room_types: tuple[str, ...] = REQUIRED_ROOM_TYPES
+    extra_room_types: dict[str, tuple[float, int]] = field(default_factory=lambda: EXTRA_ROOM_TYPES)
+    # (rng, the rooms' types) -> each room's furniture rules
+    recipes: Callable[[np.random.Generator, list[str]], list[tuple[FurnitureRule, ...]]] = \
+        lambda rng, types: [ROOM_RECIPES.get(t, ()) for t in types]
+    # (rng, a room's placed furniture, its type) -> more pieces (on top of it, say)
+    extras: Callable[[np.random.Generator, list[Placed], str], list[Placed]] = lambda rng, placed, room_type: []
+
+
+def _try_house(rng: np.random.Generator, name: str, p: GeneratorParams, style: HouseStyle) -> House | None:
     layout = room_layout(rng, p)
     if layout is None:
         return None
     rects, hallway = layout
     walls = door_walls(rects, p)
-    types = arrange_room_types(rng, rects, assign_room_types(rng, rects, hallway, p), walls, p)
+    assigned = assign_room_types(rng, rects, hallway, p, style.required_room_types, style.extra_room_types)
+    types = arrange_room_types(rng, rects, assigned, walls, p)
     edges = door_edges(rng, rects, types, walls, p)
     if edges is None:
         return None
     ids = [f"r{k}" for k in range(len(rects))]
     rooms = tuple(Room(id=ids[k], type=types[k], polygon=room_polygon(rects[k], rects)) for k in range(len(rects)))
     doors = tuple(Door(rooms=(ids[i], ids[j]), segment=door_segment(rng, wall, p)) for i, j, wall in edges)
+    recipes = style.recipes(rng, types)
     objects: list[HouseObject] = []
     for k, rect in enumerate(rects):
         room_doors = [d for d in doors if ids[k] in d.rooms]
         zones, approaches = door_zones_and_approaches(rect.metres(), room_doors, p)
         furnisher = RoomFurnisher(rect.metres(), zones, approaches, p, rng)
-        if furnisher.furnish(ROOM_RECIPES.get(types[k], ())):
+        if furnisher.furnish(recipes[k]):
             return None  # a room without its defining furniture (a bedroom with no bed) is not wanted
-        for q in furnisher.placed:
+        for q in furnisher.placed + style.extras(rng, furnisher.placed, types[k]):
             objects.append(HouseObject(id=f"o{len(objects)}", category=q.category, room=ids[k], center=q.center,
                                        size=(q.width_m, q.depth_m), yaw=q.yaw, height=q.height_m))
     house = House(name=name, rooms=rooms, doors=doors, objects=tuple(objects))
@@ -121,12 +145,13 @@ def _try_house(rng: np.random.Generator, name: str, p: GeneratorParams) -> House
     return house
 
 
-def generate_house(seed: int, name: str | None = None, params: GeneratorParams | None = None) -> House:
+def generate_house(seed: int, name: str | None = None, params: GeneratorParams | None = None,
+                   style: HouseStyle = HouseStyle()) -> House:
     """A furnished house, the same for the same seed (numpy Generator), that passes validate_house."""
     p = params or GeneratorParams()
     rng = np.random.default_rng(seed)
     for _ in range(p.layout_attempts):
-        house = _try_house(rng, name or f"gen-{seed}", p)
+        house = _try_house(rng, name or f"gen-{seed}", p, style)
         if house is not None:
             return house
     raise HouseGenerationError(f"seed {seed}: no valid layout in {p.layout_attempts} attempts")

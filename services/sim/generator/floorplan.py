@@ -164,19 +164,20 @@ def room_layout(rng: np.random.Generator, p: GeneratorParams) -> tuple[list[Rect
     return rects, (rects.index(hall_rect) if hall_rect is not None else -1)
 
 
-def assign_room_types(rng: np.random.Generator, rects: list[Rect], hallway: int, p: GeneratorParams
-                       ) -> list[str]:
+def assign_room_types(rng: np.random.Generator, rects: list[Rect], hallway: int, p: GeneratorParams,
+                      required: tuple[str, ...] = REQUIRED_ROOM_TYPES,
+                      extra: dict[str, tuple[float, int]] = EXTRA_ROOM_TYPES) -> list[str]:
     """Required types plus sampled extras, matched to rooms by size rank (with noise).
 
     Rooms are ranked by area discounted for narrowness, so a long thin room does not become the
-    living or dining room.
+    living or dining room. `required` and `extra` (weight, cap) default to the procedural houses' tables.
     """
     indices = [i for i in range(len(rects)) if i != hallway]
-    types = list(REQUIRED_ROOM_TYPES)
-    taken = {t: 0 for t in EXTRA_ROOM_TYPES}
+    types = list(required)
+    taken = {t: 0 for t in extra}
     for _ in range(len(indices) - len(types)):
-        options = [t for t, (_, cap) in EXTRA_ROOM_TYPES.items() if taken[t] < cap]
-        weights = np.array([EXTRA_ROOM_TYPES[t][0] for t in options])
+        options = [t for t, (_, cap) in extra.items() if taken[t] < cap]
+        weights = np.array([extra[t][0] for t in options])
         choice = options[int(rng.choice(len(options), p=weights / weights.sum()))]
         taken[choice] += 1
         types.append(choice)

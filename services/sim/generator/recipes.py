@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-# Larger rank = tends to get a larger room (bathrooms and bedrooms are the smaller rooms).
+# Larger rank = tends to get a larger room (bathrooms and bedrooms are the smaller rooms). The family room and the
+# closet are rooms of the rich houses only (services/sim/generator/rich.py), as are their rows below.
 ROOM_SIZE_RANK = {"living room": 14.0, "dining room": 7.0, "kitchen": 6.0, "bedroom": 4.5, "office": 3.5,
-                  "laundry room": 2.0, "bathroom": 1.0}
+                  "laundry room": 2.0, "bathroom": 1.0, "family room": 6.5,
+                  "closet": 0.5}
 ROOM_SIZE_RANK_NOISE = 1.3
 REQUIRED_ROOM_TYPES = ("living room", "kitchen", "bathroom", "bedroom")
 # (weight, how many extra rooms of this type at most) for rooms beyond the required four.
@@ -19,11 +21,12 @@ EXTRA_ROOM_TYPES = {"bedroom": (3.0, 3), "bathroom": (1.3, 2), "dining room": (1
                     "laundry room": (0.7, 1)}
 # Cost of walking through a room when doors are chosen: cheap rooms become hubs, dear ones leaves.
 DOOR_PASS_COST = {"hallway": 0.0, "living room": 1.0, "dining room": 1.2, "kitchen": 1.6, "office": 2.5,
-                  "bedroom": 3.0, "laundry room": 6.0, "bathroom": 8.0}
+                  "bedroom": 3.0, "laundry room": 6.0, "bathroom": 8.0, "family room": 1.2, "closet": 8.0}
 DOOR_COST_NOISE = 0.8
 DOOR_PAIR_PENALTY = {frozenset({"kitchen", "bathroom"}): 3.0, frozenset({"kitchen", "bedroom"}): 2.0,
-                     frozenset({"kitchen", "laundry room"}): -1.0, frozenset({"dining room", "kitchen"}): -0.5}
-EXTRA_DOOR_ROOM_TYPES = frozenset({"hallway", "living room", "dining room", "kitchen", "office"})
+                     frozenset({"kitchen", "laundry room"}): -1.0, frozenset({"dining room", "kitchen"}): -0.5,
+                     frozenset({"closet", "bedroom"}): -1.0, frozenset({"closet", "kitchen"}): 2.0}
+EXTRA_DOOR_ROOM_TYPES = frozenset({"hallway", "living room", "dining room", "kitchen", "office", "family room"})
 
 
 @dataclass(frozen=True)

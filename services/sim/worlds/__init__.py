@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from services.sim.worlds import gibson_maps, house_files, procedural
+from services.sim.worlds import gibson_maps, house_files, procedural, rich
 from services.sim.worlds.base import LoadedWorld, WorldRequestError
 
 
@@ -26,6 +26,7 @@ WORLDS: dict[str, WorldKind] = {
     "procedural": WorldKind(procedural.load),
     "gibson": WorldKind(gibson_maps.load, gibson_maps.houses, "*.npz"),
     "file": WorldKind(house_files.load, house_files.houses, "house *.json"),
+    "rich": WorldKind(rich.load),
 }
 
 
