@@ -15,7 +15,7 @@ METHOD ?= lfg
 # lockstep: how long a step may wait for the scores of new clusters; 0 = never (the LLM runs behind)
 SCORES_WAIT_S ?= 0
 
-.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-check eval-report eval-random-seeds eval-random-seeds-report up router sim perception mapping llm planner compose-check clean
+.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-check eval-report eval-random-seeds eval-random-seeds-report eval-curve up router sim perception mapping llm planner compose-check clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -121,6 +121,29 @@ random_seeds_report = $(PY) -m lab.cli eval-report runs/eval/$(1) \
 eval-random-seeds-report: $(STAMP)
 	$(call random_seeds_report,procedural,generated houses)
 	$(call random_seeds_report,gibson,Gibson houses)
+
+# The curve (docs/evaluation.md, "The curve: how good must a scorer be"): the scorers of known quality (anti-oracle,
+# random, the noisy oracles, the oracle) and the real ones under each planner rule, on the same episodes, a world
+# into runs/curve/WORLD (resumable, as lfg eval is; FBE runs once, it ignores the rule), the real scorers'
+# path-free AUC into runs/curve/WORLD/auc.jsonl, then Δ success and Δ SPL against FBE by AUC into runs/curve
+# (curve.md, curve.png, curve.json). At the defaults 17 stacks and 17 x CURVE_EPISODES episodes a world; at the
+# record's speed (about 5 s an episode over the first 20 generated houses, 2 cores, nothing else running) about
+# 35 min at 20 episodes. Sharing the cores with another eval doubles it (2 episodes took 13 min so).
+CURVE_EPISODES ?= 20
+CURVE_WORLDS ?= procedural
+CURVE_RULES ?= paper robust
+CURVE_METHODS ?= fbe,anti-oracle,random,oracle@auc0.6,oracle@auc0.7,oracle@auc0.8,oracle@auc0.9,oracle,embedding
+# the scorers of CURVE_METHODS not of known quality, whose AUC lfg score-auc measures on the same houses
+CURVE_AUC_METHODS ?= embedding
+eval-curve: $(STAMP)
+	for w in $(CURVE_WORLDS); do \
+		for r in $(CURVE_RULES); do \
+			$(PY) -m lab.cli eval --methods $(CURVE_METHODS) --rule $$r --world $$w --episodes $(CURVE_EPISODES) \
+				--out runs/curve/$$w --topology inproc --scores-wait-s $(LLM_WAIT_S) --plot-episodes 0 || exit 1; done; \
+		$(if $(CURVE_AUC_METHODS),$(PY) -m lab.cli score-auc --methods $(CURVE_AUC_METHODS) --world $$w \
+			--episodes $(CURVE_EPISODES) > runs/curve/$$w/auc.jsonl || exit 1;) done
+	$(PY) -m lab.cli eval-curve --results $(foreach w,$(CURVE_WORLDS),runs/curve/$(w)) \
+		$(if $(CURVE_AUC_METHODS),--auc $(foreach w,$(CURVE_WORLDS),runs/curve/$(w)/auc.jsonl)) --out runs/curve
 
 # episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with
 # processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)

@@ -27,6 +27,7 @@ SUBCOMMANDS = (
     reports.add_eval_pairs,
     reports.add_eval_table,
     reports.add_eval_compare,
+    reports.add_eval_curve,
     evals.add_eval,
     evals.add_score_auc,
     benchmarks.add_bench_llm,

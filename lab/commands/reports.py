@@ -1,4 +1,5 @@
-"""`lfg eval-report`, `eval-pairs`, `eval-table` and `eval-compare`: reports read from finished evals' rows."""
+"""`lfg eval-report`, `eval-pairs`, `eval-table`, `eval-compare` and `eval-curve`: reports read from finished
+evals' rows."""
 
 from __future__ import annotations
 
@@ -49,6 +50,20 @@ def add_eval_compare(sub: Subparsers) -> None:
     p.add_argument("after", metavar="AFTER", help="another (e.g. a rerun of some of its episodes)")
     p.add_argument("--methods", help="comma-separated methods to compare (default: all in both)")
     p.set_defaults(fn=_cmd_eval_compare)
+
+
+def add_eval_curve(sub: Subparsers) -> None:
+    p = sub.add_parser("eval-curve", help="Δ success and Δ SPL against FBE as a function of the scorer's AUC, "
+                                          "per world and planner rule (curve.md, curve.png, curve.json)")
+    p.add_argument("--results", nargs="+", required=True, metavar="FOLDER[:OLD=NEW,...]",
+                   help=f"{_SOURCES_HELP}, merged as eval-report does")
+    p.add_argument("--auc", nargs="+", default=[], metavar="JSONL",
+                   help="lines of `lfg score-auc`: the AUC of the scorers not of known quality (embedding, ...)")
+    p.add_argument("--out", required=True, help="folder for curve.md, curve.png and curve.json")
+    p.add_argument("--shared-episodes", action="store_true",
+                   help="only the episodes every method of a world ran (points that differ in the scorer alone)")
+    p.add_argument("--title", default="LFG-Nav: paired differences against FBE by score AUC")
+    p.set_defaults(fn=_cmd_eval_curve)
 
 
 def _parse_report_source(spec: str) -> tuple[Path, dict[str, str]]:
@@ -170,3 +185,29 @@ def _cmd_eval_compare(args: argparse.Namespace) -> int:
             if methods:
                 print(f"in {side} only, not compared: {', '.join(methods)}", flush=True)
     return 0 if all(c.identical for c in comparisons.values()) else 1
+
+
+def _cmd_eval_curve(args: argparse.Namespace) -> int:
+    from lab.eval.curve import curve_json, curve_markdown, curve_points, curve_table, load_measured_auc, rule_lines
+    from lab.eval.curve_plot import plot_curve
+    from lab.eval.results import EvalReportError, merge_results
+
+    out = Path(args.out)
+    try:
+        rows = merge_results([_parse_report_source(spec) for spec in args.results])
+        measured = load_measured_auc(Path(path) for path in args.auc)
+        points = curve_points(rows, measured, shared_only=args.shared_episodes)
+        if not points:
+            raise EvalReportError("empty", "no method besides FBE in the results")
+    except (OSError, EvalReportError) as exc:
+        raise SystemExit(f"lfg eval-curve: {exc}") from None
+    lines = rule_lines(points)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "curve.md").write_text(curve_markdown(points, lines, title=args.title), encoding="utf-8")
+    (out / "curve.json").write_text(json.dumps(curve_json(points, lines), indent=2) + "\n", encoding="utf-8")
+    print(curve_table(points), end="", flush=True)
+    try:
+        plot_curve(points, out / "curve.png", title=args.title)
+    except EvalReportError as exc:  # the table still says what there is (e.g. scorers whose AUC is not given)
+        print(f"lfg eval-curve: no curve.png: {exc}", file=sys.stderr)
+    return 0
