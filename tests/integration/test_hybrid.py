@@ -133,6 +133,6 @@ def test_the_llm_service_scores_clusters_with_the_embedding_model(tmp_path):
     answered = [m for m in published if m.episode_id == result.episode_id and m.scores]
     assert answered and all(m.variant == "embedding" and not m.unscored for m in answered)
     for message in answered:
-        pos = [s.pos for s in message.scores]
-        assert all(0.0 <= v <= 1.0 for v in pos) and sum(pos) == pytest.approx(1.0, abs=1e-6)
+        # rooms mode (the default): each cluster's own calibrated chance, neg its complement
+        assert all(0.0 <= s.pos <= 1.0 and s.neg == pytest.approx(1.0 - s.pos) for s in message.scores)
     assert status["llm_requests"] == 0  # no language model was asked

@@ -31,7 +31,12 @@ LIVING_ROOM = ["sofa", "tv"]
 
 @pytest.fixture(scope="module")
 def scorer() -> EmbeddingScorer:
-    return EmbeddingScorer()
+    return EmbeddingScorer(mode="rooms")  # the default mode, pinned whatever LFG_EMBEDDING_MODE says
+
+
+@pytest.fixture(scope="module")
+def labels_scorer() -> EmbeddingScorer:
+    return EmbeddingScorer(mode="labels")
 
 
 def test_the_default_model_is_found_inside_the_installed_wheel():
@@ -40,8 +45,9 @@ def test_the_default_model_is_found_inside_the_installed_wheel():
     check_model_dir(folder)  # no error: tokenizer, config and safetensors weights are there
 
 
-def test_a_toilet_is_looked_for_near_a_sink_and_a_bathtub_not_a_sofa_and_a_tv(scorer):
-    result = scorer.score("toilet", [LIVING_ROOM, BATHROOM])
+@pytest.mark.parametrize("mode", ["rooms", "labels"])
+def test_a_toilet_is_looked_for_near_a_sink_and_a_bathtub_not_a_sofa_and_a_tv(scorer, labels_scorer, mode):
+    result = (scorer if mode == "rooms" else labels_scorer).score("toilet", [LIVING_ROOM, BATHROOM])
     assert result.similarity[1] > result.similarity[0]
     assert result.pos[1] > result.pos[0] and result.neg[1] < result.neg[0]
 
@@ -56,9 +62,9 @@ def test_other_goals_rank_their_own_room_first(scorer, goal, right, wrong):
     assert result.pos[1] > result.pos[0]
 
 
-def test_scores_are_probabilities_over_the_set(scorer):
+def test_label_mode_scores_are_probabilities_over_the_set(labels_scorer):
     clusters = [BATHROOM, LIVING_ROOM, ["bed", "pillow"], ["oven"], ["chair", "dining table", "vase"]]
-    result = scorer.score("couch", clusters)
+    result = labels_scorer.score("couch", clusters)
     for values in (result.pos, result.neg):
         assert all(0.0 <= v <= 1.0 for v in values)
         assert sum(values) == pytest.approx(1.0)
@@ -72,7 +78,8 @@ def test_a_cluster_is_as_similar_as_its_best_label(scorer):
     assert diluted == pytest.approx(alone)
 
 
-def test_label_vectors_are_cached_and_the_same_whatever_was_asked_before(scorer):
+def test_label_vectors_are_cached_and_the_same_whatever_was_asked_before(labels_scorer):
+    scorer = labels_scorer
     first = scorer.embed("wardrobe").copy()
     scorer.embed("sink")  # asked here, not left to an earlier test: the test runs alone as well
     misses = scorer.misses

@@ -1,5 +1,6 @@
-"""A sentence-embedding model's similarity of the goal to each cluster's labels, mapped to poll-like
-fractions (shared/embedding.py). Milliseconds per set, so its answers are never cached."""
+"""A sentence-embedding model's guess whether each cluster is the room where a goal is (the default mode,
+``rooms``), or its similarity of the goal to the cluster's labels (``labels``), mapped to pos and neg in
+[0, 1] (shared/embedding.py, LFG_EMBEDDING_MODE). Milliseconds per set, so its answers are never cached."""
 
 from __future__ import annotations
 
