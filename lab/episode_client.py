@@ -151,7 +151,8 @@ def run_episode(session: zenoh.Session, robot: str, timeout_s: float = 900.0, **
         if status:
             last_status.update(planner_outcome=status.outcome, planner_steps=status.steps,
                                llm_requests_used=status.llm_requests, llm_tokens_used=status.llm_tokens,
-                               turn_backs=status.turn_backs, timed_out_steps=status.timed_out_steps,
+                               turn_backs=status.turn_backs,
+                               language_misses=status.language_misses, timed_out_steps=status.timed_out_steps,
                                timed_out_by=dict(status.timed_out_by))
         usage = llm_usage(session, robot, started.episode_id)
         if usage is not None:

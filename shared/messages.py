@@ -298,6 +298,8 @@ class EpisodeStatus(Message):
     llm_requests: NonNegInt = 0  # what the scores this planner used in this episode cost
     llm_tokens: NonNegInt = 0
     turn_backs: NonNegInt = 0  # unreached frontier targets left for one behind the robot
+    # clusters whose scores drew the robot off the nearest frontier, reached with the goal not in the map
+    language_misses: NonNegInt = 0
     # steps decided when an input was given up on (scores, map inputs, or a frame's detections came too late):
     # in lockstep with a scores wait, any such step means the episode depended on the machine's speed
     timed_out_steps: NonNegInt = 0

@@ -82,9 +82,10 @@ def rows_by_job(rows: Sequence[dict]) -> dict[str, dict[str, dict]]:
 
 
 def differing_fields(before: dict, after: dict) -> tuple[str, ...]:
-    """The fields the code decides whose values differ, a field missing from one row included; episode ids
-    are compared without the token the sim adds per run."""
-    names = [n for n in dict.fromkeys([*before, *after]) if n not in IGNORED_FIELDS and n not in _PAIRED_BY]
+    """The fields the code decides whose values differ, a field missing from the new row included (one the
+    earlier row lacks is newer than it, and not compared); episode ids are compared without the token the sim
+    adds per run."""
+    names = [n for n in before if n not in IGNORED_FIELDS and n not in _PAIRED_BY]
     return tuple(n for n in names if not _same(n, _decided(before, n), _decided(after, n)))
 
 

@@ -115,6 +115,7 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                        "end_reason": result.end_reason, "llm_requests": status.get("llm_requests", 0),
                        "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
                        "turn_backs": status.get("turn_backs"),  # None: the planner's status never came
+                       "language_misses": status.get("language_misses"),  # scores the robot checked: wrong
                        "timed_out_steps": status.get("timed_out_steps"),  # > 0: timing shaped the episode
                        "timed_out_by": status.get("timed_out_by"),  # which inputs were given up on, in steps
                        "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed, "topology": topology,

@@ -19,7 +19,13 @@ import numpy as np
 
 from services.planner.control import REACHED_M, CollisionMonitor, GoalApproach, HeadingEscape
 from services.planner.fields import FieldCache, Inflation, desired_yaw, follow, target_xy
-from services.planner.memory import SearchMemory, note_reached_target, unexhausted
+from services.planner.memory import (
+    SearchMemory,
+    note_drawing_cluster,
+    note_language_evidence,
+    note_reached_target,
+    unexhausted,
+)
 from services.planner.pathing import DistanceField
 from services.planner.scorebook import ClusterScores
 from services.planner.scoring import FrontierChoice, ScoringParams, choose_frontier, choose_frontier_toward_cluster
@@ -47,14 +53,16 @@ class DecisionParams:
     turn_threshold_deg: float
     target_reached_m: float
     full_turn_steps: int  # turns of turn_deg in a full turn on the spot
+    trust_decay: float
 
     @classmethod
     def from_settings(cls, s: PlannerSettings) -> DecisionParams:
         scoring = ScoringParams(w_pos=s.w_pos, w_neg=s.w_neg, delta_m=s.delta_m, rule=s.rule,
-                                robust_gain=s.robust_gain, robust_detour_m=s.robust_detour_m)
+                                robust_bonus_m=s.robust_bonus_m)
         return cls(s.policy, scoring,
                    Inflation(s.robot_radius_m, s.inflation_margin_m, s.path_clearance_weight, s.path_clearance_band_m),
-                   s.lookahead_m, s.turn_threshold_deg, s.target_reached_m, int(np.ceil(360.0 / s.turn_deg)))
+                   s.lookahead_m, s.turn_threshold_deg, s.target_reached_m, int(np.ceil(360.0 / s.turn_deg)),
+                   s.robust_trust_decay)
 
 
 @dataclass(frozen=True)
@@ -164,6 +172,8 @@ class Decider:
                  scores: ClusterScores, idle: dict[str, Any]) -> Decision:
         """argmax over the frontiers under the policy; look all around, then STOP, when none is reachable."""
         note_reached_target(memory, fields.pose, self.params.target_reached_m, self.params.full_turn_steps)
+        if memory.drawing_clusters:
+            note_language_evidence(memory, _frontier_xy(frontiers, full_spec), self.params.scoring.delta_m)
         choice, field, tight = self._choose_frontier(frontiers, fields, full_spec, memory, scores)
         if choice is None and memory.collision_cells:
             # Collision patches can wall the robot into a pocket; forget them before giving up. The target
@@ -183,6 +193,7 @@ class Decider:
                 memory.outcome = "stopped_unreachable"
             return Decision(Action.STOP, idle)
         memory.scan_turns = 0
+        note_drawing_cluster(memory, choice, scores.centers)
         frontier = frontiers.frontiers[choice.index]
         subgoal = {**idle, "mode": "explore", "frontier_id": frontier.id, "h": float(choice.h[choice.index]),
                    **target_xy(fields.spec, choice.target_cell)}
@@ -197,9 +208,20 @@ class Decider:
         cells = [unexhausted(f.cells, full_spec, memory.exhausted_targets, self.params.target_reached_m) - origin
                  for f in frontiers.frontiers]
         choose = FRONTIER_CHOICE[self.params.policy]
+        scoring = dataclasses.replace(self.params.scoring, trust=memory.language_trust(self.params.trust_decay))
         for tight in (False, True):
             field = fields.get(tight)
-            found = choose(cells, field, fields.spec, scores, self.params.scoring) if field is not None else None
+            found = choose(cells, field, fields.spec, scores, scoring) if field is not None else None
             if found is not None:
                 return found, field, tight
         return None, None, False
+
+
+def _frontier_xy(frontiers: Frontiers, spec: GridSpec) -> np.ndarray:
+    """Every frontier cell's centre [M, 2] in metres."""
+    cells = [np.asarray(f.cells).reshape(-1, 2) for f in frontiers.frontiers]
+    if not cells:
+        return np.empty((0, 2))
+    rows_cols = np.concatenate(cells, axis=0)
+    x, y = spec.cell_to_world(rows_cols[:, 0], rows_cols[:, 1])
+    return np.stack([x, y], axis=1)

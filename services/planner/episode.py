@@ -72,6 +72,7 @@ class EpisodePlan(SearchMemory, ScoreBook):
         """The EpisodeStatus message's fields, but for episode and frame ids."""
         return {"steps": self.steps, "path_length_m": self.path_length_m, "outcome": self.outcome,
                 "llm_requests": self.llm_requests, "llm_tokens": self.llm_tokens, "turn_backs": self.turn_backs,
+                "language_misses": self.language_misses,
                 "timed_out_steps": self.timed_out_steps, "timed_out_by": self.timed_out_by}
 
 

@@ -1,7 +1,9 @@
 """What the search remembers between the steps of an episode, and the rules that update it.
 
 Collision patches (cells of the full grid where forward steps were blocked), the goal's points once
-mapped, frontier targets given up on, the turns on the spot, and the targets of the last subgoals.
+mapped, frontier targets given up on, the turns on the spot, the targets of the last subgoals, and the
+evidence on the language scores: the clusters whose scores drew the robot away from the nearest frontier,
+and how many of them it saw all around without finding the goal (the robust rule's trust).
 """
 
 from __future__ import annotations
@@ -11,8 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from services.planner.scoring import turns_back
+from services.planner.scoring import FrontierChoice, turns_back
 from shared.geometry import GridSpec, Pose2D
+
+DRAWN_MARGIN_M = 0.01  # a choice this much farther than the nearest frontier was the scores' doing
+SAME_CLUSTER_M = 0.5  # centres closer than this are one cluster (centres move a little as clusters grow)
 
 
 @dataclass(kw_only=True)
@@ -33,6 +38,12 @@ class SearchMemory:
     last_explore_target: tuple[float, float] | None = None
     last_target: tuple[float, float] | None = None
     turn_backs: int = 0
+    drawing_clusters: list[tuple[float, float]] = field(default_factory=list)  # centres, not reached yet
+    language_misses: int = 0
+
+    def language_trust(self, decay: float) -> float:
+        """In [0, 1]: decay ** (clusters that drew the robot, were seen all around, and did not hold the goal)."""
+        return decay ** self.language_misses
 
     def note_subgoal(self, pose: Pose2D, subgoal: dict[str, Any], reached_m: float) -> bool:
         """Remember the step's subgoal; True when it leaves an unreached explore target for one behind the
@@ -74,3 +85,28 @@ def unexhausted(cells: np.ndarray, spec: GridSpec, exhausted_targets: list[tuple
     gap2 = (xs[:, None] - targets[None, :, 0]) ** 2 + (ys[:, None] - targets[None, :, 1]) ** 2
     keep = gap2.min(axis=1) > reached_m ** 2
     return cells[keep].astype(np.int64)
+
+
+def note_drawing_cluster(memory: SearchMemory, choice: FrontierChoice, centers_xy: np.ndarray) -> None:
+    """Remember the cluster whose scores made the choice a frontier other than the nearest."""
+    if choice.cluster_index < 0 or choice.dist_m <= float(np.min(choice.frontier_dist_m)) + DRAWN_MARGIN_M:
+        return
+    x, y = (float(v) for v in centers_xy[choice.cluster_index])
+    if all(np.hypot(x - cx, y - cy) > SAME_CLUSTER_M for cx, cy in memory.drawing_clusters):
+        memory.drawing_clusters.append((x, y))
+
+
+def note_language_evidence(memory: SearchMemory, frontier_xy: np.ndarray, reach_m: float) -> None:
+    """A drawing cluster with no frontier cell (frontier_xy [M, 2], metres) left within reach_m, its surroundings
+    all seen, and the goal still not in the map, is a miss."""
+    if len(memory.goal_points) or not memory.drawing_clusters:
+        return
+    frontier_xy = np.asarray(frontier_xy, dtype=np.float64).reshape(-1, 2)
+
+    def open_around(c: tuple[float, float]) -> bool:
+        return bool(len(frontier_xy)) and float(np.min(np.hypot(frontier_xy[:, 0] - c[0],
+                                                                   frontier_xy[:, 1] - c[1]))) <= reach_m
+
+    kept = [c for c in memory.drawing_clusters if open_around(c)]
+    memory.language_misses += len(memory.drawing_clusters) - len(kept)
+    memory.drawing_clusters = kept

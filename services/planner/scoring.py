@@ -9,10 +9,11 @@ paper's getClosestCluster does. With no clusters, or clusters the LLM has not sc
 neg = NaN, counted as 0), argmax h is the nearest frontier: plain frontier-based exploration.
 
 That is the `paper` rule. The `robust` rule (docs/method.md, "Planner rules") turns the same scores into a
-bounded preference instead of a bonus in metres: each frontier's distance is shrunk or stretched by how its
-cluster's score compares with the other candidates' (at most by the factor 1 -+ gain), and no frontier
-farther than the nearest by more than the detour budget is taken. Scores that do not tell the clusters
-apart leave nearest-frontier exploration unchanged.
+bounded bonus that the search's own evidence can take away: a frontier gains at most `trust * bonus_m`
+metres, by how its cluster's value compares with the other frontiers' clusters, so no choice goes farther
+than the nearest frontier by more than that. The trust (memory.py) halves each time the robot reaches a
+cluster that drew it off the nearest frontier and the goal is not there. Scores that do not tell the
+clusters apart leave nearest-frontier exploration unchanged.
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ from shared.geometry import GridSpec
 W_POS = 300.0  # paper, "Instantiating LFG"
 W_NEG = 150.0
 DELTA_M = 2.0
-ROBUST_GAIN = 0.5  # the best-scored frontier looks this much nearer, the worst this much farther
-ROBUST_DETOUR_M = 5.0  # never a frontier farther than the nearest by more than this
+ROBUST_BONUS_M = 30.0  # at full trust: the bonus of the best-scored cluster's frontiers
+ROBUST_TRUST_DECAY = 0.5  # what each cluster that drew the robot and did not hold the goal leaves of the trust
 TURN_BACK_MIN_SHIFT_M = 1.0  # a target moved less than this is the same place, refined
 
 
@@ -45,8 +46,8 @@ class ScoringParams:
     w_neg: float = W_NEG
     delta_m: float = DELTA_M
     rule: str = "paper"  # a row of RULES
-    robust_gain: float = ROBUST_GAIN
-    robust_detour_m: float = ROBUST_DETOUR_M
+    robust_bonus_m: float = ROBUST_BONUS_M
+    trust: float = 1.0  # robust: in [0, 1], the search's evidence for the scores so far (memory.py)
 
 
 @dataclass(frozen=True)
@@ -78,8 +79,9 @@ def frontier_score(dist_m: float, pos: float, neg: float, cluster_dist_m: float,
 
 
 def frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
-                    params: ScoringParams = ScoringParams()) -> np.ndarray:
-    """frontier_score over arrays of frontiers; NaN pos/neg (cluster not scored yet) count as 0."""
+                    params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None) -> np.ndarray:
+    """frontier_score over arrays of frontiers; NaN pos/neg (cluster not scored yet) count as 0.
+    (cluster_pos: unused here; the robust rule's reference.)"""
     dist_m = np.asarray(dist_m, dtype=np.float64)
     language = params.w_pos * np.nan_to_num(np.asarray(pos, dtype=np.float64), nan=0.0) \
         - params.w_neg * np.nan_to_num(np.asarray(neg, dtype=np.float64), nan=0.0)
@@ -88,21 +90,24 @@ def frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluste
 
 
 def robust_frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
-                           params: ScoringParams = ScoringParams()) -> np.ndarray:
-    """h(f) = -dist(f) (1 - gain s(f)) for the candidates, the frontiers within the detour budget of the
-    nearest; -inf for the others. s(f) in [-1, 1] is the language value w_pos pos - w_neg neg of f's cluster
-    (if scored and within delta) minus the mean value of the candidates that have one, over their range; 0
-    for the others, and everywhere when the values do not differ."""
+                           params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None
+                           ) -> np.ndarray:
+    """h(f) = trust bonus_m (draw(f) - w_neg / w_pos out(f)) - dist(f), for f's cluster if scored and within delta
+    (draw = out = 0 for the other frontiers). draw in [0, 1] is its pos over the range of cluster_pos, the pos of
+    every scored cluster (default: those of the frontiers'), 0 at the lowest and everywhere when they do not
+    differ; out = max(0, neg - pos) in [0, 1], what the scores rule out. So argmax h lies at most
+    trust * bonus_m (1 + w_neg / w_pos) farther than the nearest frontier."""
     dist_m = np.asarray(dist_m, dtype=np.float64)
-    candidate = dist_m <= (np.min(dist_m) if dist_m.size else np.inf) + params.robust_detour_m
-    value = params.w_pos * np.asarray(pos, dtype=np.float64) - params.w_neg * np.asarray(neg, dtype=np.float64)
-    valued = candidate & np.isfinite(value) & (np.asarray(cluster_dist_m, dtype=np.float64) < params.delta_m)
-    relative = np.zeros_like(dist_m)
-    if valued.any():
-        spread = float(value[valued].max() - value[valued].min())
-        if spread > 0.0:
-            relative[valued] = (value[valued] - value[valued].mean()) / spread
-    return np.where(candidate, -dist_m * (1.0 - params.robust_gain * relative), -np.inf)
+    pos, neg = np.asarray(pos, dtype=np.float64), np.asarray(neg, dtype=np.float64)
+    scored = np.isfinite(pos) & np.isfinite(neg) & (np.asarray(cluster_dist_m, dtype=np.float64) < params.delta_m)
+    reference = pos[scored] if cluster_pos is None else np.asarray(cluster_pos, dtype=np.float64)
+    reference = reference[np.isfinite(reference)]
+    draw = np.zeros_like(dist_m)
+    if reference.size and float(reference.max() - reference.min()) > 0.0:
+        low, spread = float(reference.min()), float(reference.max() - reference.min())
+        draw[scored] = np.clip((pos[scored] - low) / spread, 0.0, 1.0)
+    out = np.where(scored, np.clip(np.nan_to_num(neg - pos), 0.0, 1.0), 0.0)
+    return params.trust * params.robust_bonus_m * (draw - params.w_neg / params.w_pos * out) - dist_m
 
 
 # the rules that turn language scores into h(f), by PlannerSettings.rule
@@ -143,8 +148,8 @@ def choose_frontier(
         nearest = np.argmin(gap2, axis=1)
         cluster_dist = np.where(reachable, np.sqrt(gap2[np.arange(n_frontiers), nearest]), np.inf)
         frontier_pos, frontier_neg = pos[nearest], neg[nearest]
-    h = np.where(reachable, RULES[params.rule](frontier_dist, frontier_pos, frontier_neg, cluster_dist, params),
-                 -np.inf)
+    rule = RULES[params.rule]
+    h = np.where(reachable, rule(frontier_dist, frontier_pos, frontier_neg, cluster_dist, params, pos), -np.inf)
     index = int(np.argmax(h))  # first maximum: lower index wins ties
     cluster_index = int(nearest[index]) if cluster_dist[index] < params.delta_m else -1
     return FrontierChoice(

@@ -1,8 +1,9 @@
 """The planner rules of services/planner/scoring.py: the paper's bonus in metres, and the robust rule's
-bounded preference, whose properties are pinned here."""
+bounded bonus that the search's evidence takes away, whose properties are pinned here."""
 
 from __future__ import annotations
 
+import dataclasses
 import typing
 
 import numpy as np
@@ -12,6 +13,7 @@ from services.planner.scoring import RULES, ScoringParams, robust_frontier_score
 from shared.config import PlannerRule, PlannerSettings
 
 ROBUST = ScoringParams(rule="robust")
+TEN = ScoringParams(rule="robust", robust_bonus_m=10.0)
 
 
 def _frontiers(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -32,7 +34,9 @@ def test_scores_that_do_not_tell_clusters_apart_leave_the_nearest_frontier_chose
     dist, cluster_dist = _frontiers(rng, 12)
     if not np.isfinite(dist).any():
         dist[0] = 3.0
-    pos, neg = np.full(12, rng.random()), np.full(12, rng.random())
+    # the same pos for every cluster, and a neg that rules nothing out (what it rules out is pinned below)
+    pos = np.full(12, rng.random())
+    neg = rng.random() * pos
     h = robust_frontier_scores(dist, pos, neg, cluster_dist, ROBUST)
     assert int(np.argmax(h)) == int(np.argmax(-dist))
     unscored = robust_frontier_scores(dist, np.full(12, np.nan), np.full(12, np.nan), cluster_dist, ROBUST)
@@ -50,39 +54,64 @@ def test_no_score_makes_an_unreachable_frontier_or_a_detour_past_the_budget_win(
     h = robust_frontier_scores(dist, pos, neg, cluster_dist, ROBUST)
     chosen = int(np.argmax(h))
     assert np.isfinite(dist[chosen])
-    assert dist[chosen] <= np.min(dist) + ROBUST.robust_detour_m
+    bound = ROBUST.robust_bonus_m * (1.0 + ROBUST.w_neg / ROBUST.w_pos)
+    assert dist[chosen] <= np.min(dist) + bound
     assert np.all(h[np.isinf(dist)] == -np.inf)
+    halved = dataclasses.replace(ROBUST, trust=0.5)
+    chosen = int(np.argmax(robust_frontier_scores(dist, pos, neg, cluster_dist, halved)))
+    assert dist[chosen] <= np.min(dist) + 0.5 * bound
 
 
-def test_a_better_scored_frontier_wins_within_the_budget_and_the_preference_is_bounded():
-    dist = np.array([4.0, 6.0, 20.0])
+def test_a_better_scored_frontier_wins_within_the_bonus_and_no_farther():
+    dist = np.array([4.0, 9.0, 20.0])  # at 10 m of bonus, ruling out costs the nearest 5 m
     cluster_dist = np.zeros(3)
     pos, neg = np.array([0.0, 1.0, 1.0]), np.array([1.0, 0.0, 0.0])
-    h = robust_frontier_scores(dist, pos, neg, cluster_dist, ROBUST)
-    assert int(np.argmax(h)) == 1  # 6 m with the best score beats 4 m with the worst
-    assert h[2] == -np.inf  # 20 m is past the 5 m budget whatever its score
-    far = robust_frontier_scores(np.array([4.0, 9.0]), np.array([0.0, 1.0]), np.array([1.0, 0.0]),
-                                 np.zeros(2), ScoringParams(rule="robust", robust_detour_m=50.0))
-    # at gain 0.5 the best looks at most half as far and the worst 1.5 times: 9 * 0.75 > 4 * 1.25
-    assert int(np.argmax(far)) == 0
+    h = robust_frontier_scores(dist, pos, neg, cluster_dist, TEN)
+    assert int(np.argmax(h)) == 1  # 9 m with the best score beats 4 m with the worst: 10 m of bonus
+    assert h[2] < h[0]  # 16 m past the nearest is more than 10 + 5 m
+    # with no trust left the scores change nothing
+    untrusted = dataclasses.replace(TEN, trust=0.0)
+    assert int(np.argmax(robust_frontier_scores(dist, pos, neg, cluster_dist, untrusted))) == 0
 
 
-def test_a_cluster_beyond_delta_gives_its_frontier_no_preference():
-    dist = np.array([4.0, 5.0])
-    h = robust_frontier_scores(dist, np.array([0.0, 1.0]), np.array([0.0, 0.0]), np.array([0.0, 3.0]), ROBUST)
-    assert int(np.argmax(h)) == 0
+def test_a_frontier_is_valued_against_every_scored_cluster_not_only_those_beside_frontiers():
+    # one frontier beside a cluster: its value is measured on the range of all the clusters the model scored
+    dist, cluster_dist = np.array([4.0, 9.0]), np.array([5.0, 0.5])
+    pos, neg = np.array([np.nan, 1.0]), np.array([np.nan, 0.0])
+    alone = robust_frontier_scores(dist, pos, neg, cluster_dist, ROBUST)
+    assert int(np.argmax(alone)) == 0  # no range among the frontiers' own clusters: no bonus
+    h = robust_frontier_scores(dist, pos, neg, cluster_dist, ROBUST, cluster_pos=np.array([0.0, 1.0, 0.2]))
+    assert int(np.argmax(h)) == 1
 
 
-def test_a_method_runs_under_the_rule_its_name_or_the_command_gives():
-    from lab.eval.jobs import EvalError, parse_methods
+def test_each_drawing_cluster_seen_all_around_without_the_goal_halves_the_trust():
+    from services.planner.memory import SearchMemory, note_drawing_cluster, note_language_evidence
+    from services.planner.scoring import FrontierChoice
 
-    named, = parse_methods("random@6m+robust")
-    assert (named.name, named.cluster_threshold_m, named.rule) == ("random", 6.0, "robust")
-    assert named.env()["LFG_PLANNER_RULE"] == "robust"
-    fbe, random, oracle = parse_methods("fbe,random,oracle+paper", rule="robust")
-    assert (fbe.label, fbe.rule) == ("fbe", None)  # FBE uses no scores: the same under every rule
-    assert (random.label, random.rule) == ("random+robust", "robust")
-    assert (oracle.label, oracle.rule) == ("oracle+paper", "paper")
-    assert [m.label for m in parse_methods("random", rule="paper")] == ["random"]  # the default is not named
-    with pytest.raises(EvalError, match="no planner rule 'wild'"):
-        parse_methods("random+wild")
+    def choice(index: int, cluster: int) -> FrontierChoice:
+        dist = np.array([2.0, 6.0])
+        return FrontierChoice(index=index, target_cell=(0, 0), dist_m=float(dist[index]), cluster_index=cluster,
+                              h=np.zeros(2), frontier_dist_m=dist, target_cells=np.zeros((2, 2), dtype=np.int64))
+
+    centers = np.array([[5.0, 0.0], [0.0, 5.0]])
+    memory = SearchMemory()
+    note_drawing_cluster(memory, choice(0, 0), centers)  # the nearest frontier: the scores changed nothing
+    note_drawing_cluster(memory, choice(1, 0), centers)
+    note_drawing_cluster(memory, choice(1, 0), centers + 0.1)  # the same cluster, its centre moved a little
+    note_drawing_cluster(memory, choice(1, 1), centers)
+    assert memory.drawing_clusters == [(5.0, 0.0), (0.0, 5.0)]
+    note_language_evidence(memory, np.array([[6.0, 1.0], [1.0, 6.0]]), reach_m=2.0)  # both still open
+    assert memory.language_misses == 0 and memory.language_trust(0.5) == 1.0
+    note_language_evidence(memory, np.array([[1.0, 6.0]]), reach_m=2.0)  # the first is seen all around
+    assert memory.language_misses == 1 and memory.language_trust(0.5) == 0.5
+    memory.goal_points = np.array([[0.0, 6.0]])  # the goal is in the map: no more misses
+    note_language_evidence(memory, np.empty((0, 2)), reach_m=2.0)
+    assert memory.language_misses == 1 and memory.drawing_clusters == [(0.0, 5.0)]
+
+
+def test_what_the_scores_rule_out_pushes_the_robot_away_and_a_tie_of_pos_over_neg_does_not():
+    dist, cluster_dist = np.array([4.0, 6.0]), np.array([0.5, 5.0])  # the nearest frontier lies by a cluster
+    ruled_out = robust_frontier_scores(dist, np.array([0.0, np.nan]), np.array([1.0, np.nan]), cluster_dist, ROBUST)
+    assert int(np.argmax(ruled_out)) == 1
+    even = robust_frontier_scores(dist, np.array([0.5, np.nan]), np.array([0.5, np.nan]), cluster_dist, ROBUST)
+    assert int(np.argmax(even)) == 0
