@@ -60,6 +60,7 @@ def add_eval_curve(sub: Subparsers) -> None:
     p.add_argument("--auc", nargs="+", default=[], metavar="JSONL",
                    help="lines of `lfg score-auc`: the AUC of the scorers not of known quality (embedding, ...)")
     p.add_argument("--out", required=True, help="folder for curve.md, curve.png and curve.json")
+    p.add_argument("--methods", default=None, help="comma-separated labels to draw (FBE always): default, all")
     p.add_argument("--shared-episodes", action="store_true",
                    help="only the episodes every method of a world ran (points that differ in the scorer alone)")
     p.add_argument("--title", default="LFG-Nav: paired differences against FBE by score AUC")
@@ -195,6 +196,9 @@ def _cmd_eval_curve(args: argparse.Namespace) -> int:
     out = Path(args.out)
     try:
         rows = merge_results([_parse_report_source(spec) for spec in args.results])
+        if args.methods:
+            wanted = {*args.methods.split(","), "fbe"}
+            rows = [row for row in rows if row.get("method") in wanted]
         measured = load_measured_auc(Path(path) for path in args.auc)
         points = curve_points(rows, measured, shared_only=args.shared_episodes)
         if not points:
