@@ -9,11 +9,11 @@ paper's getClosestCluster does. With no clusters, or clusters the LLM has not sc
 neg = NaN, counted as 0), argmax h is the nearest frontier: plain frontier-based exploration.
 
 That is the `paper` rule. The `robust` rule (docs/method.md, "Planner rules") turns the same scores into a
-bounded bonus that the search's own evidence can take away: a frontier gains at most `trust * bonus_m`
-metres, by how its cluster's value compares with the other frontiers' clusters, so no choice goes farther
-than the nearest frontier by more than that. The trust (memory.py) halves each time the robot reaches a
-cluster that drew it off the nearest frontier and the goal is not there. Scores that do not tell the
-clusters apart leave nearest-frontier exploration unchanged.
+bounded bonus that the search's own evidence can take away: pos draws the robot by its cluster's rank among
+the scored clusters (at most `trust * bonus_m` metres), neg only rules out, and the trust (memory.py) halves
+with each cluster that drew the robot off the nearest frontier and turned out, seen all around, not to hold
+the goal. Scores that do not tell the clusters apart and rule nothing out leave nearest-frontier exploration
+unchanged.
 """
 
 from __future__ import annotations
@@ -29,8 +29,7 @@ from shared.geometry import GridSpec
 W_POS = 300.0  # paper, "Instantiating LFG"
 W_NEG = 150.0
 DELTA_M = 2.0
-ROBUST_BONUS_M = 30.0  # at full trust: the bonus of the best-scored cluster's frontiers
-ROBUST_TRUST_DECAY = 0.5  # what each cluster that drew the robot and did not hold the goal leaves of the trust
+ROBUST_BONUS_M = 10.0  # at full trust: the bonus of the best-scored cluster's frontiers
 TURN_BACK_MIN_SHIFT_M = 1.0  # a target moved less than this is the same place, refined
 
 

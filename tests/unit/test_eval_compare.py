@@ -85,8 +85,10 @@ def test_a_changed_episode_or_score_audit_is_a_difference():
     assert differing_fields(before, record_row("random", 0, score_audit=[[1.0, 0.4, 0.1]])) == ("score_audit",)
     assert differing_fields(before, record_row("random", 0, timed_out_steps=2)) == ("timed_out_steps",)
     without = record_row("random", 0)
-    del without["turn_backs"]  # a field one row lacks differs from any value
+    del without["turn_backs"]  # a field the new row lacks differs from any value
     assert differing_fields(before, without) == ("turn_backs",)
+    # one the record lacks came after it (rows gained language_misses so): nothing to compare it with
+    assert differing_fields(without, before) == ()
 
 
 def test_a_score_audit_compares_its_scores_within_a_tolerance_and_its_truth_exactly():

@@ -13,7 +13,6 @@ from services.planner.scoring import RULES, ScoringParams, robust_frontier_score
 from shared.config import PlannerRule, PlannerSettings
 
 ROBUST = ScoringParams(rule="robust")
-TEN = ScoringParams(rule="robust", robust_bonus_m=10.0)
 
 
 def _frontiers(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -26,6 +25,8 @@ def _frontiers(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray
 def test_the_settings_offer_exactly_the_rules_of_the_table():
     assert set(typing.get_args(PlannerRule)) == set(RULES)
     assert PlannerSettings().rule == "paper"
+    # the planner runs on the settings; the pure core's defaults must say the same
+    assert PlannerSettings().robust_bonus_m == ScoringParams().robust_bonus_m
 
 
 @pytest.mark.parametrize("seed", range(20))
@@ -66,11 +67,11 @@ def test_a_better_scored_frontier_wins_within_the_bonus_and_no_farther():
     dist = np.array([4.0, 9.0, 20.0])  # at 10 m of bonus, ruling out costs the nearest 5 m
     cluster_dist = np.zeros(3)
     pos, neg = np.array([0.0, 1.0, 1.0]), np.array([1.0, 0.0, 0.0])
-    h = robust_frontier_scores(dist, pos, neg, cluster_dist, TEN)
+    h = robust_frontier_scores(dist, pos, neg, cluster_dist, ROBUST)
     assert int(np.argmax(h)) == 1  # 9 m with the best score beats 4 m with the worst: 10 m of bonus
     assert h[2] < h[0]  # 16 m past the nearest is more than 10 + 5 m
     # with no trust left the scores change nothing
-    untrusted = dataclasses.replace(TEN, trust=0.0)
+    untrusted = dataclasses.replace(ROBUST, trust=0.0)
     assert int(np.argmax(robust_frontier_scores(dist, pos, neg, cluster_dist, untrusted))) == 0
 
 
