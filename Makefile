@@ -80,8 +80,6 @@ eval-llm: $(STAMP)
 # settings into runs/eval-check and compared field by field with its rows (lfg eval-compare; about 8 min).
 CHECK_EPISODES ?= 20
 CHECK_METHODS ?= fbe,oracle,embedding
-# The record's embedding rows were made in labels mode, the scorer's default until rooms mode replaced it.
-eval-check: export LFG_EMBEDDING_MODE = labels
 eval-check: $(STAMP)
 	rm -rf runs/eval-check
 	$(PY) -m lab.cli eval --methods $(CHECK_METHODS) --world procedural --episodes $(CHECK_EPISODES) \
@@ -148,13 +146,11 @@ eval-curve: $(STAMP)
 		$(if $(CURVE_AUC_METHODS),--auc $(foreach w,$(CURVE_WORLDS),runs/curve/$(w)/auc.jsonl)) --out runs/curve
 
 # The rules' record (runs/eval/FINDINGS.md, "Planner rules"): the curve of the committed rows, both rules, the
-# three worlds, on the episodes every method ran, into runs/eval/curve.{md,json,png}. The record's embedding rows
-# are labels mode, renamed apart from the rooms mode's of the rules folders.
+# three worlds, on the episodes every method ran, into runs/eval/curve.{md,json,png}.
 CURVE_RECORD_METHODS = random,anti-oracle,oracle@auc0.7,oracle,embedding,random+robust,anti-oracle+robust,oracle@auc0.7+robust,oracle+robust,embedding+robust
 eval-rules-curve: $(STAMP)
 	$(PY) -m lab.cli eval-curve --out runs/eval --shared-episodes --methods $(CURVE_RECORD_METHODS) \
-		--results runs/eval/procedural:embedding=embedding-labels runs/eval/rules-procedural \
-		runs/eval/gibson:embedding=embedding-labels runs/eval/rules-gibson runs/eval/rich \
+		--results runs/eval/procedural runs/eval/rules-procedural runs/eval/gibson runs/eval/rules-gibson runs/eval/rich \
 		--auc runs/eval/rules-auc.jsonl --title "LFG-Nav: paired differences against FBE by score AUC, per rule"
 
 # episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with
