@@ -38,7 +38,7 @@ class SearchMemory:
     last_explore_target: tuple[float, float] | None = None
     last_target: tuple[float, float] | None = None
     turn_backs: int = 0
-    drawing_clusters: list[tuple[float, float]] = field(default_factory=list)  # centres, not reached yet
+    drawing_clusters: list[tuple[float, float]] = field(default_factory=list)  # centres, not yet seen all around
     language_misses: int = 0
 
     def language_trust(self, decay: float) -> float:

@@ -9,11 +9,11 @@ paper's getClosestCluster does. With no clusters, or clusters the LLM has not sc
 neg = NaN, counted as 0), argmax h is the nearest frontier: plain frontier-based exploration.
 
 That is the `paper` rule. The `robust` rule (docs/method.md, "Planner rules") turns the same scores into a
-bounded bonus that the search's own evidence can take away: pos draws the robot by its cluster's rank among
-the scored clusters (at most `trust * bonus_m` metres), neg only rules out, and the trust (memory.py) halves
-with each cluster that drew the robot off the nearest frontier and turned out, seen all around, not to hold
-the goal. Scores that do not tell the clusters apart and rule nothing out leave nearest-frontier exploration
-unchanged.
+bounded bonus that the search's own evidence can take away: pos draws the robot by where its cluster's pos
+lies between the scored clusters' lowest and highest (at most `trust * bonus_m` metres), neg only rules out,
+and the trust (memory.py) halves with each cluster that drew the robot off the nearest frontier and turned
+out, seen all around, not to hold the goal. Scores that do not tell the clusters apart and rule nothing out
+leave nearest-frontier exploration unchanged.
 """
 
 from __future__ import annotations
