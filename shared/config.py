@@ -157,6 +157,8 @@ class PlannerSettings(ServiceSettings):
                                   "in metres at full trust")
     robust_trust_decay: float = Field(0.5, ge=0, le=1, description="robust: the trust left after each cluster "
                                       "that drew the robot, was reached, and did not hold the goal")
+    robust_warmup_m: float = Field(0.0, ge=0, description="robust: the bonus grows with the path so far, whole "
+                                   "after this many metres (0: whole from the start)")
     robot_radius_m: float = Field(ROBOT_RADIUS_M, gt=0)
     inflation_margin_m: float = Field(0.05, ge=0)
     path_clearance_weight: float = Field(2.0, ge=0, description="extra cost per metre next to obstacles "

@@ -54,6 +54,7 @@ class DecisionParams:
     target_reached_m: float
     full_turn_steps: int  # turns of turn_deg in a full turn on the spot
     trust_decay: float
+    warmup_m: float  # robust: the trust grows from 0 with the path, whole after this many metres (0: at once)
 
     @classmethod
     def from_settings(cls, s: PlannerSettings) -> DecisionParams:
@@ -62,7 +63,7 @@ class DecisionParams:
         return cls(s.policy, scoring,
                    Inflation(s.robot_radius_m, s.inflation_margin_m, s.path_clearance_weight, s.path_clearance_band_m),
                    s.lookahead_m, s.turn_threshold_deg, s.target_reached_m, int(np.ceil(360.0 / s.turn_deg)),
-                   s.robust_trust_decay)
+                   s.robust_trust_decay, s.robust_warmup_m)
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,7 @@ class Decider:
                scores: ClusterScores) -> Decision:
         """The step's action and subgoal; updates memory (outcome, targets given up, turns on the spot)."""
         idle = idle_subgoal(len(inputs.frontiers.frontiers))
+        memory.note_pose(pose)
         if len(memory.goal_points) and self.approach.should_stop(pose, memory.goal_points):
             memory.outcome = "stopped_at_goal"  # whatever the map around the robot looks like
             return Decision(Action.STOP, {**idle, "mode": "goal"})
@@ -208,7 +210,8 @@ class Decider:
         cells = [unexhausted(f.cells, full_spec, memory.exhausted_targets, self.params.target_reached_m) - origin
                  for f in frontiers.frontiers]
         choose = FRONTIER_CHOICE[self.params.policy]
-        scoring = dataclasses.replace(self.params.scoring, trust=memory.language_trust(self.params.trust_decay))
+        scoring = dataclasses.replace(self.params.scoring,
+                                      trust=memory.language_trust(self.params.trust_decay, self.params.warmup_m))
         for tight in (False, True):
             field = fields.get(tight)
             found = choose(cells, field, fields.spec, scores, scoring) if field is not None else None

@@ -40,10 +40,20 @@ class SearchMemory:
     turn_backs: int = 0
     drawing_clusters: list[tuple[float, float]] = field(default_factory=list)  # centres, not yet seen all around
     language_misses: int = 0
+    travelled_m: float = 0.0  # the path so far, from the poses of the steps decided
+    last_xy: tuple[float, float] | None = None
 
-    def language_trust(self, decay: float) -> float:
-        """In [0, 1]: decay ** (clusters that drew the robot, were seen all around, and did not hold the goal)."""
-        return decay ** self.language_misses
+    def note_pose(self, pose: Pose2D) -> None:
+        if self.last_xy is not None:
+            self.travelled_m += float(np.hypot(pose.x_m - self.last_xy[0], pose.y_m - self.last_xy[1]))
+        self.last_xy = (pose.x_m, pose.y_m)
+
+    def language_trust(self, decay: float, warmup_m: float = 0.0) -> float:
+        """In [0, 1]: decay ** (clusters that drew the robot, were seen all around, and did not hold the goal),
+        scaled by the path so far over warmup_m while that is shorter: scores steer nothing at the start, where a
+        goal near the robot is found soonest by looking nearest first."""
+        warmup = 1.0 if warmup_m <= 0.0 else min(1.0, self.travelled_m / warmup_m)
+        return warmup * decay ** self.language_misses
 
     def note_subgoal(self, pose: Pose2D, subgoal: dict[str, Any], reached_m: float) -> bool:
         """Remember the step's subgoal; True when it leaves an unreached explore target for one behind the

@@ -116,3 +116,23 @@ def test_what_the_scores_rule_out_pushes_the_robot_away_and_a_tie_of_pos_over_ne
     assert int(np.argmax(ruled_out)) == 1
     even = robust_frontier_scores(dist, np.array([0.5, np.nan]), np.array([0.5, np.nan]), cluster_dist, ROBUST)
     assert int(np.argmax(even)) == 0
+
+
+def test_a_warmup_lets_the_trust_grow_with_the_path_and_leaves_it_whole_without_one():
+    from services.planner.memory import SearchMemory
+    from shared.geometry import Pose2D
+
+    memory = SearchMemory()
+    for x in (0.0, 3.0, 3.0, 7.0):  # 7 m along x, one step on the spot
+        memory.note_pose(Pose2D(x_m=x, y_m=0.0, yaw_rad=0.0))
+    assert memory.travelled_m == pytest.approx(7.0)
+    assert memory.language_trust(0.5) == 1.0
+    assert memory.language_trust(0.5, warmup_m=14.0) == pytest.approx(0.5)
+    memory.language_misses = 1
+    assert memory.language_trust(0.5, warmup_m=14.0) == pytest.approx(0.25)
+    assert memory.language_trust(0.5, warmup_m=5.0) == pytest.approx(0.5)
+    # at the start nothing steers: the nearest frontier wins whatever the scores say
+    start = dataclasses.replace(ROBUST, trust=SearchMemory().language_trust(0.5, warmup_m=20.0))
+    h = robust_frontier_scores(np.array([1.0, 3.0]), np.array([0.0, 1.0]), np.array([1.0, 0.0]),
+                               np.array([0.5, 0.5]), start)
+    assert int(np.argmax(h)) == 0
