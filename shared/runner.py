@@ -265,8 +265,8 @@ class ServiceRunner:
         last_state = 0.0
         while not self.stop_event.is_set():
             envelope = self.inbox.get(timeout_s=max(0.0, min(self.shell.tick_interval_s, next_tick - time.monotonic())))
-            if envelope is not None:
-                self._dispatch(envelope)
+            if envelope is not None:  # guarded as a whole too: nothing one message does may end the loop
+                self._guarded("dispatch", lambda: self._dispatch(envelope))
             now = time.monotonic()
             if now >= next_tick:
                 self._guarded("tick", lambda: self.shell.tick(now))

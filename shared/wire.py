@@ -175,13 +175,15 @@ def decode(payload: bytes, expected: type[M], max_bytes: int = MAX_MESSAGE_BYTES
     kind = body.pop("kind", None)
     if kind != expected.kind:
         raise DecodeError("wrong_kind", f"kind {kind!r} where {expected.kind!r} is expected")
-    if body.get("schema_version") not in SUPPORTED_SCHEMA_VERSIONS:
-        raise DecodeError("unknown_schema", f"schema version {body.get('schema_version')!r}")
+    version = body.get("schema_version")
+    # type first: a list or a map is not hashable, and `in` a frozenset would raise TypeError
+    if type(version) is not int or version not in SUPPORTED_SCHEMA_VERSIONS:
+        raise DecodeError("unknown_schema", f"schema version {str(version)[:60]}")
     try:
         return expected.model_validate(body)
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first.get("loc", ()))
         raise DecodeError("invalid", f"{where}: {first.get('msg')}") from None
-    except (ValueError, TypeError) as exc:
-        raise DecodeError("invalid", str(exc)[:200]) from None
+    except Exception as exc:  # a validator's own error, or a structure nested too deep: still the sender's fault
+        raise DecodeError("invalid", f"{type(exc).__name__}: {str(exc)[:200]}") from None
