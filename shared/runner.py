@@ -21,6 +21,7 @@ from typing import Any, Callable
 import uvicorn
 import zenoh
 from fastapi import APIRouter, FastAPI, Response
+from fastapi.responses import PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
 from shared.bus import Envelope, Inbox, is_connected, open_session
@@ -191,7 +192,7 @@ class ServiceRunner:
         def state() -> dict[str, Any]:
             return self._state
 
-        @app.get("/metrics")
+        @app.get("/metrics", response_class=PlainTextResponse)  # the OpenAPI says text, as it is
         def metrics() -> Response:
             return Response(generate_latest(self.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 

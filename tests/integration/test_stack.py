@@ -50,6 +50,8 @@ def test_services_answer_health_state_and_metrics(stack):
         assert health["service"] == service and health["bus_connected"] is True
         assert httpx.get(f"{base}/state", timeout=5).json()["service"] == service
         assert "lfg_messages_received_total" in httpx.get(f"{base}/metrics", timeout=5).text
+        declared = httpx.get(f"{base}/openapi.json", timeout=5).json()["paths"]["/metrics"]["get"]["responses"]
+        assert list(declared["200"]["content"]) == ["text/plain"], service
 
 
 def test_fbe_episode_on_a_generated_house_runs_to_the_end_with_every_stream_flowing(stack, session):
