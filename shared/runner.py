@@ -21,7 +21,7 @@ from typing import Any, Callable
 import uvicorn
 import zenoh
 from fastapi import APIRouter, FastAPI, Response
-from fastapi.responses import PlainTextResponse
+from fastapi.responses import JSONResponse, PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
 from shared.bus import Envelope, Inbox, is_connected, open_session
@@ -182,11 +182,13 @@ class ServiceRunner:
     def _app(self, ctx: ServiceContext) -> FastAPI:
         app = FastAPI(title=f"lfg {self.shell.name}", version="1")
 
-        @app.get("/healthz")
-        def healthz() -> dict[str, Any]:
-            return {"status": "ok", "service": self.shell.name, "robot_id": self.settings.robot_id,
-                    "bus_connected": self._session is not None and is_connected(self._session),
+        @app.get("/healthz", responses={503: {"description": "the bus is down: no router reachable"}})
+        def healthz() -> JSONResponse:
+            connected = self._session is not None and is_connected(self._session)
+            body = {"status": "ok" if connected else "bus_down", "service": self.shell.name,
+                    "robot_id": self.settings.robot_id, "bus_connected": connected,
                     "uptime_s": round(time.time() - self.started_s, 3)}
+            return JSONResponse(body, status_code=200 if connected else 503)
 
         @app.get("/state")
         def state() -> dict[str, Any]:
