@@ -36,6 +36,7 @@ SUBCOMMANDS = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lfg", description="LFG-Nav: language-guided frontier exploration")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error, not one line")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in SUBCOMMANDS:
         add(sub)
@@ -45,7 +46,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     configure_logging("lfg", os.environ.get("LFG_LOG_LEVEL", "WARNING"))
-    return args.fn(args)
+    try:
+        return args.fn(args)
+    except KeyboardInterrupt:
+        print(f"lfg {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # whatever a command did not name itself: one line, the traceback on --debug
+        if args.debug:
+            raise
+        print(f"lfg {args.command}: {type(exc).__name__}: {exc} (--debug shows where)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -36,13 +36,21 @@ class EpisodeError(RuntimeError):
     """The sim refused the episode, or it did not finish in time."""
 
 
+class EpisodeRefused(EpisodeError):
+    """The sim answered that it cannot run this episode (no such house, no goal it can see, ...): `reason`."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(f"sim refused the episode: {reason}")
+        self.reason = reason
+
+
 def start_episode(session: zenoh.Session, robot: str, timeout_s: float = 60.0, **request: Any) -> EpisodeStarted:
     message = EpisodeRequest(robot_id=robot, seq=next(_seq), stamp_s=time.time(), **request)
     replies = session.get(key_expr(robot, EPISODE_CONTROL), payload=encode(message), timeout=timeout_s)
     for reply in replies:
         if reply.ok is not None:
             return decode(reply.ok.payload.to_bytes(), EpisodeStarted)
-        raise EpisodeError(f"sim refused the episode: {reply.err.payload.to_bytes().decode(errors='replace')}")
+        raise EpisodeRefused(reply.err.payload.to_bytes().decode(errors="replace"))
     raise EpisodeError("no sim answered the episode request (is the sim service up?)")
 
 

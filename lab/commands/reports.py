@@ -82,7 +82,7 @@ def _parse_report_source(spec: str) -> tuple[Path, dict[str, str]]:
 
 def _cmd_eval_report(args: argparse.Namespace) -> int:
     from lab.eval.report import write_report_rows
-    from lab.eval.results import EvalReportError, merge_results
+    from lab.eval.results import EvalReportError, merge_results, refused_rows
 
     sources = [_parse_report_source(spec) for spec in args.sources]
     out = Path(args.out)
@@ -93,7 +93,9 @@ def _cmd_eval_report(args: argparse.Namespace) -> int:
         rows = merge_results(sources)
         out.mkdir(parents=True, exist_ok=True)
         merged.write_text("".join(json.dumps(row) + "\n" for row in rows), encoding="utf-8")
-        report = write_report_rows(rows, out, title=args.title)
+        refused = [{**row, "method": renames.get(row.get("method"), row.get("method"))}
+                   for path, renames in sources for row in refused_rows(path)]
+        report = write_report_rows(rows, out, title=args.title, refused=refused)
     except EvalReportError as exc:
         raise SystemExit(f"lfg eval-report: {exc}") from None
     print(json.dumps({"out": str(out), "episodes": report["episodes"],

@@ -29,8 +29,29 @@ class EvalReportError(ValueError):
 EpisodeKey = tuple[str, str, int]
 
 
+REFUSED = "refused"  # the end_reason of an episode the sim would not run: no measurement
+
+
 def load_results(path: Path) -> list[dict]:
-    """Rows of results.jsonl; a torn last line is what a crash mid-append leaves, so it only warns."""
+    """The measured rows of results.jsonl, each (method, job) once (its last row); a torn last line is what a
+    crash mid-append leaves, so it only warns. Episodes the sim refused are not measurements: refused_rows."""
+    last: dict[Any, dict] = {}
+    for row in read_rows(path):
+        if row.get("end_reason") != REFUSED:
+            key = (row.get("method"), row.get("job")) if "job" in row else id(row)
+            last.pop(key, None)  # re-inserted: a rerun's row takes the later place
+            last[key] = row
+    return list(last.values())
+
+
+def refused_rows(path: Path) -> list[dict]:
+    """The rows of episodes the sim refused, each (method, job) once."""
+    return list({(row.get("method"), row.get("job")): row for row in read_rows(path)
+                 if row.get("end_reason") == REFUSED}.values())
+
+
+def read_rows(path: Path) -> list[dict]:
+    """Every row of results.jsonl as written."""
     path = Path(path)
     numbered = [(number, line) for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
                 if line.strip()]

@@ -9,6 +9,7 @@ at the end from results.jsonl alone.
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import logging
 import os
@@ -20,7 +21,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from lab.episode_client import EpisodeRecorder, run_episode
+from lab.episode_client import EpisodeRecorder, EpisodeRefused, run_episode
 from lab.eval.jobs import EpisodeJob, EvalError, EvalMethod, ResultsLog, code_version, pending_turns
 from lab.methods import ORACLE_METHODS, ORACLES, scores_wait_env
 from lab.stack import Stack
@@ -31,6 +32,7 @@ from services.sim.worlds import (
 from shared.bus import open_session
 from shared.config import SimSettings
 from shared.geometry import CameraModel
+from shared.messages import EpisodeResult
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +43,23 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
     """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method and turn."""
     if turn is not None and turn < 1:
         raise EvalError(f"--turn is a number of episodes, at least 1, not {turn}")  # checked before any stack starts
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lock = (out_dir / "results.lock").open("w")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.close()
+        raise EvalError(f"another lfg eval is writing {out_dir}: two would run the same jobs twice") from None
+    try:
+        return _run_locked(methods, jobs, out_dir, houses_dir, scores_wait_s, max_steps, extra_env,
+                           episode_timeout_s, topology, plot_episodes, turn)
+    finally:
+        lock.close()  # and with it the lock
+
+
+def _run_locked(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, houses_dir: Path | None,
+                scores_wait_s: float, max_steps: int, extra_env: dict[str, str] | None, episode_timeout_s: float,
+                topology: str, plot_episodes: int, turn: int | None) -> ResultsLog:
     results = ResultsLog(out_dir / "results.jsonl")
     total = len(methods) * len(jobs)
     progress = tqdm(total=total, initial=sum(1 for m in methods for j in jobs if (m.label, j.key) in results.done),
@@ -75,53 +94,13 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
     with stack:
         stack.ensure(m.services, timeout_s=120)
         session = open_session([stack.router_endpoint], timeout_s=30)
-        oracle = audit = None
         camera = _sim_camera(env)  # the truth counts the goal instances the sim's camera can see
+        oracle, audit = _listeners(m, session, stack.robot_id, camera)
         try:
-            if m.name in ORACLES:
-                from lab.oracle import OracleScorer
-
-                oracle = OracleScorer(session, stack.robot_id, negatives=ORACLE_METHODS[m.name].negatives,
-                                      camera=camera, target_auc=m.target_auc)
-            if m.scored:
-                from lab.oracle import ScoreAudit
-
-                audit = ScoreAudit(session, stack.robot_id, camera=camera)
             for job in pending:
-                if oracle is not None:
-                    oracle.prepare(_world_of(job, houses_dir))
-                recorder = EpisodeRecorder(session, stack.robot_id) if job.key in plot_jobs else None
-                wall = time.monotonic()
-                _, result, status = run_episode(session, stack.robot_id, timeout_s=episode_timeout_s,
-                                                world=job.world, seed=job.seed, house=job.house,
-                                                episode_index=job.episode_index, max_steps=max_steps)
-                if recorder is not None:
-                    from lab.oracle import goal_points
-
-                    time.sleep(0.2)  # the last map message may trail the result
-                    recorder.close()
-                    name = re.sub(r"[^A-Za-z0-9_.-]", "_", f"{m.label}-{result.house}-{job.episode_index}-s{job.seed}")
-                    recorder.draw(out_dir / "trajectories" / f"{name}.png",
-                                  title=f"{m.label} {result.house} goal={result.goal_category} "
-                                        f"success={result.success} spl={result.spl:.2f}",
-                                  goal_xy=goal_points(_world_of(job, houses_dir), result.goal_category, camera))
-                audited = (audit.take(_world_of(job, houses_dir), result.episode_id, result.goal_category)
-                           if audit is not None else None)
-                row = {"method": m.label, "job": job.key, "world": job.world, "house": result.house,
-                       "episode_id": result.episode_id, "episode_index": job.episode_index,
-                       "goal": result.goal_category, "success": result.success, "spl": result.spl,
-                       "soft_spl": result.soft_spl, "dtg_m": result.dtg_m, "steps": result.steps,
-                       "path_length_m": result.path_length_m, "geodesic_start_m": result.geodesic_start_m,
-                       "end_reason": result.end_reason, "llm_requests": status.get("llm_requests", 0),
-                       "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
-                       "turn_backs": status.get("turn_backs"),  # None: the planner's status never came
-                       "language_misses": status.get("language_misses"),  # scores the robot checked: wrong
-                       "timed_out_steps": status.get("timed_out_steps"),  # > 0: timing shaped the episode
-                       "timed_out_by": status.get("timed_out_by"),  # which inputs were given up on, in steps
-                       "wall_s": round(time.monotonic() - wall, 3), "seed": job.seed, "topology": topology,
-                       "cluster_threshold_m": m.cluster_threshold_m, "code_version": code_version(),
-                       "score_audit": audited}  # [truth, pos, neg] per scored cluster; None: nothing scores
-                results.append(row)
+                plot_dir = out_dir if job.key in plot_jobs else None
+                results.append(_run_job(m, job, session, stack.robot_id, oracle, audit, camera, houses_dir,
+                                        max_steps, episode_timeout_s, topology, plot_dir))
                 progress.update(1)
                 progress.set_postfix_str(_running_success(results.rows))
         finally:
@@ -129,6 +108,90 @@ def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], r
                 if listener is not None:
                     listener.close()
             session.close()
+
+
+def _listeners(m: EvalMethod, session, robot: str, camera: CameraModel) -> tuple[Any, Any]:
+    """(the oracle scorer of an oracle method, the score audit of a scored one), each None where not."""
+    oracle = audit = None
+    if m.name in ORACLES:
+        from lab.oracle import OracleScorer
+
+        oracle = OracleScorer(session, robot, negatives=ORACLE_METHODS[m.name].negatives, camera=camera,
+                              target_auc=m.target_auc)
+    if m.scored:
+        from lab.oracle import ScoreAudit
+
+        audit = ScoreAudit(session, robot, camera=camera)
+    return oracle, audit
+
+
+def _run_job(m: EvalMethod, job: EpisodeJob, session, robot: str, oracle, audit, camera: CameraModel,
+             houses_dir: Path | None, max_steps: int, episode_timeout_s: float, topology: str,
+             plot_dir: Path | None) -> dict[str, Any]:
+    """One episode's row; an episode the sim refuses (or whose world the oracle cannot load) is a refused row."""
+    try:
+        if oracle is not None:
+            oracle.prepare(_world_of(job, houses_dir))
+    except ValueError as exc:  # the world's files: the same error the sim will answer with
+        return _refused(m, job, str(exc), topology)
+    recorder = EpisodeRecorder(session, robot) if plot_dir is not None else None
+    wall = time.monotonic()
+    try:
+        _, result, status = run_episode(session, robot, timeout_s=episode_timeout_s, world=job.world, seed=job.seed,
+                                        house=job.house, episode_index=job.episode_index, max_steps=max_steps)
+    except EpisodeRefused as exc:  # the episode set's fault, not the method's: a row that says so
+        if recorder is not None:
+            recorder.close()
+        return _refused(m, job, exc.reason, topology)
+    if recorder is not None:
+        _draw(recorder, m, job, result, plot_dir, _world_of(job, houses_dir), camera)
+    audited = (audit.take(_world_of(job, houses_dir), result.episode_id, result.goal_category)
+               if audit is not None else None)
+    return episode_row(m, job, result, status, time.monotonic() - wall, topology, audited)
+
+
+def _refused(m: EvalMethod, job: EpisodeJob, reason: str, topology: str) -> dict[str, Any]:
+    log.warning("episode refused", extra={"method": m.label, "job": job.key, "reason": reason[:300]})
+    return refused_row(m, job, reason, topology)
+
+
+def _draw(recorder: EpisodeRecorder, m: EvalMethod, job: EpisodeJob, result: EpisodeResult, out_dir: Path,
+          world, camera: CameraModel) -> None:
+    from lab.oracle import goal_points
+
+    time.sleep(0.2)  # the last map message may trail the result
+    recorder.close()
+    name = re.sub(r"[^A-Za-z0-9_.-]", "_", f"{m.label}-{result.house}-{job.episode_index}-s{job.seed}")
+    recorder.draw(out_dir / "trajectories" / f"{name}.png",
+                  title=f"{m.label} {result.house} goal={result.goal_category} "
+                        f"success={result.success} spl={result.spl:.2f}",
+                  goal_xy=goal_points(world, result.goal_category, camera))
+
+
+def episode_row(m: EvalMethod, job: EpisodeJob, result: EpisodeResult, status: dict[str, Any], wall_s: float,
+                topology: str, audited: list[list[float]] | None) -> dict[str, Any]:
+    return {"method": m.label, "job": job.key, "world": job.world, "house": result.house,
+            "episode_id": result.episode_id, "episode_index": job.episode_index,
+            "goal": result.goal_category, "success": result.success, "spl": result.spl,
+            "soft_spl": result.soft_spl, "dtg_m": result.dtg_m, "steps": result.steps,
+            "path_length_m": result.path_length_m, "geodesic_start_m": result.geodesic_start_m,
+            "end_reason": result.end_reason, "llm_requests": status.get("llm_requests", 0),
+            "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
+            "turn_backs": status.get("turn_backs"),  # None: the planner's status never came
+            "language_misses": status.get("language_misses"),  # scores the robot checked: wrong
+            "timed_out_steps": status.get("timed_out_steps"),  # > 0: timing shaped the episode
+            "timed_out_by": status.get("timed_out_by"),  # which inputs were given up on, in steps
+            "wall_s": round(wall_s, 3), "seed": job.seed, "topology": topology,
+            "cluster_threshold_m": m.cluster_threshold_m, "code_version": code_version(),
+            "score_audit": audited}  # [truth, pos, neg] per scored cluster; None: nothing scores
+
+
+def refused_row(m: EvalMethod, job: EpisodeJob, reason: str, topology: str) -> dict[str, Any]:
+    """The row of an episode the sim would not run: done (a rerun does not ask again), and left out of every
+    metric (results.load_results), but counted in the report."""
+    return {"method": m.label, "job": job.key, "world": job.world, "house": job.house,
+            "episode_index": job.episode_index, "seed": job.seed, "end_reason": "refused", "refusal": reason[:500],
+            "topology": topology, "cluster_threshold_m": m.cluster_threshold_m, "code_version": code_version()}
 
 
 def _sim_camera(env: dict[str, str]) -> CameraModel:
@@ -151,5 +214,6 @@ def _load_world_cached(world: str, house: str | None, seed: int, houses_dir: Pat
 def _running_success(rows: list[dict[str, Any]]) -> str:
     by_method: dict[str, list[bool]] = {}
     for row in rows:
-        by_method.setdefault(row["method"], []).append(bool(row["success"]))
+        if "success" in row:  # not a refused episode
+            by_method.setdefault(row["method"], []).append(bool(row["success"]))
     return " ".join(f"{name} {100 * sum(v) / len(v):.0f}%" for name, v in by_method.items())

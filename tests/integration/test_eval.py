@@ -96,3 +96,34 @@ def test_the_sim_asks_only_for_goals_its_camera_can_see(tmp_path):
              topology="inproc")
     rows = [json.loads(line) for line in (tmp_path / "out" / "results.jsonl").open()]
     assert len(rows) == 7 and {r["goal"] for r in rows} == {"chair"}
+
+
+def test_an_episode_the_sim_refuses_is_a_row_of_its_own_left_out_of_the_metrics_and_never_asked_again(tmp_path):
+    import fcntl
+
+    from lab.eval.jobs import EvalError
+    from services.sim.generator import generate_house
+    from services.sim.house import save_house
+
+    houses = tmp_path / "houses"
+    houses.mkdir()
+    save_house(generate_house(3), houses / "a-good.json")
+    (houses / "b-torn.json").write_text('{"name": "torn", "rooms": [')  # a house file cut off mid-write
+    methods, jobs = parse_methods("fbe"), episode_jobs("file", 2, 0, houses)
+    out = tmp_path / "out"
+    run_eval(methods, jobs, out, max_steps=40, topology="inproc", plot_episodes=0, houses_dir=houses)
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    refused = [r for r in rows if r["end_reason"] == "refused"]
+    assert len(rows) == 2 and len(refused) == 1 and "b-torn" in refused[0]["house"]
+    assert "success" not in refused[0] and refused[0]["refusal"]
+
+    run_eval(methods, jobs, out, max_steps=40, topology="inproc", plot_episodes=0, houses_dir=houses)
+    assert len((out / "results.jsonl").read_text().splitlines()) == 2  # nothing ran again
+    report = write_report(out / "results.jsonl", out, title="test")
+    assert report["episodes"] == 1 and report["methods"]["fbe"]["episodes"] == 1 and report["refused"] == {"fbe": 1}
+    assert "1 episodes the sim refused" in (out / "summary.md").read_text()
+
+    with (out / "results.lock").open("w") as held:  # another eval writing the same folder
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(EvalError, match="another lfg eval is writing"):
+            run_eval(methods, jobs, out, max_steps=40, topology="inproc", plot_episodes=0, houses_dir=houses)

@@ -7,7 +7,7 @@ import logging
 
 import pytest
 
-from lab.eval.results import EvalReportError, load_results
+from lab.eval.results import EvalReportError, load_results, refused_rows
 from lab.eval.summary import summarise
 from tests.unit.eval_rows import make_row, write_jsonl
 
@@ -22,6 +22,17 @@ def test_load_results_ignores_a_truncated_last_line_and_blank_lines(tmp_path, ca
         loaded = load_results(path)
     assert loaded == rows
     assert any("malformed last line" in record.getMessage() for record in caplog.records)
+
+
+def test_load_results_counts_each_job_once_and_leaves_refused_episodes_to_refused_rows(tmp_path):
+    first = make_row("fbe", "h1", 0, False, job="procedural||0|0")
+    rerun = make_row("fbe", "h1", 0, True, job="procedural||0|0")  # the same job again: its last row counts
+    other = make_row("fbe", "h2", 1, True, job="procedural||1|0")
+    refused = {"method": "fbe", "job": "file|b.json|0|0", "end_reason": "refused", "refusal": "not valid JSON"}
+    path = write_jsonl(tmp_path / "results.jsonl", [json.dumps(r) for r in (first, other, refused, rerun, refused)])
+    assert load_results(path) == [other, rerun]
+    assert refused_rows(path) == [refused]
+    assert summarise(load_results(path))["fbe"]["episodes"] == 2
 
 
 def test_load_results_raises_on_a_malformed_middle_line(tmp_path):
