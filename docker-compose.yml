@@ -1,6 +1,7 @@
 # LFG-Nav services. Profiles:
 #   sim    - everything on one machine with the simulated robot (router, sim, perception, mapping, planner)
-#   robot  - the robot: router (TLS link for the laptop, ACL), perception, mapping, planner, sim as robot stand-in
+#   robot  - the robot: router (TLS link for the laptop, ACL), perception, mapping, planner, sim as robot stand-in;
+#            each service logs in as its own Zenoh user (deploy/README.md: make the secrets first)
 #   laptop - the laptop: its own router linked to the robot's, and the LLM service
 # The LLM service also runs in the sim profile. LFG_LLM_BACKEND=openai with LFG_LLM_BASE_URL,
 # LFG_LLM_MODEL and LFG_LLM_API_KEY (from your shell or an .env file, never committed) uses a remote model.
@@ -27,21 +28,33 @@ services:
     profiles: ["robot"]
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes: ["./deploy/router-robot.json5:/etc/zenoh/router.json5:ro"]
+    secrets:
+      - { source: zenoh-users, target: zenoh-users.txt }
+      - { source: ca, target: ca.pem }
+      - { source: robot-key, target: robot-key.pem }
+      - { source: robot-cert, target: robot-cert.pem }
     ports: ["7448:7448"]
     networks: { default: { aliases: ["router"] } }
 
   router-laptop:
     image: eclipse/zenoh:1.10.2
     profiles: ["laptop"]
-    command: ["-c", "/etc/zenoh/router.json5"]
+    # the laptop's password for the robot's router comes from the environment (an .env file, never committed;
+    # deploy/make-secrets.sh writes one); without it the robot's router refuses the link
+    command: ["-c", "/etc/zenoh/router.json5",
+              "--cfg", "transport/auth/usrpwd:{user: \"laptop\", password: \"${LFG_ZENOH_LAPTOP_PASSWORD:-}\"}"]
     volumes: ["./deploy/router-laptop.json5:/etc/zenoh/router.json5:ro"]
+    secrets:
+      - { source: ca, target: ca.pem }
+      - { source: laptop-key, target: laptop-key.pem }
+      - { source: laptop-cert, target: laptop-cert.pem }
     networks: { default: { aliases: ["router"] } }
 
-  sim:
+  sim: &sim
     <<: *service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     command: ["python", "-m", "services.sim"]
-    environment:
+    environment: &sim-env
       <<: *env
       LFG_SIM_HTTP_PORT: "8101"
       LFG_SIM_MODE: ${LFG_SIM_MODE:-lockstep}
@@ -49,29 +62,29 @@ services:
     volumes: ["${LFG_GIBSON_DIR:-./data/gibson-semmap}:/data/gibson-semmap:ro"]
     ports: ["8101:8101"]
 
-  perception:
+  perception: &perception
     <<: *service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     command: ["python", "-m", "services.perception"]
-    environment:
+    environment: &perception-env
       <<: *env
       LFG_PERCEPTION_HTTP_PORT: "8102"
     ports: ["8102:8102"]
 
-  mapping:
+  mapping: &mapping
     <<: *service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     command: ["python", "-m", "services.mapping"]
-    environment:
+    environment: &mapping-env
       <<: *env
       LFG_MAPPING_HTTP_PORT: "8103"
     ports: ["8103:8103"]
 
-  planner:
+  planner: &planner
     <<: *service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     command: ["python", "-m", "services.planner"]
-    environment:
+    environment: &planner-env
       <<: *env
       LFG_PLANNER_HTTP_PORT: "8105"
       LFG_PLANNER_POLICY: ${LFG_PLANNER_POLICY:-lfg}
@@ -96,5 +109,46 @@ services:
     volumes: ["llm-cache:/cache"]
     ports: ["8104:8104"]
 
+  # the robot profile: the same services, each logged in to the robot's router as its own user
+  sim-robot:
+    <<: *sim
+    profiles: ["robot"]
+    environment: { <<: *sim-env, LFG_ZENOH_USER: sim, LFG_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password }
+    secrets: [{ source: sim-password, target: zenoh-password }]
+
+  perception-robot:
+    <<: *perception
+    profiles: ["robot"]
+    environment: { <<: *perception-env, LFG_ZENOH_USER: perception,
+                   LFG_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password }
+    secrets: [{ source: perception-password, target: zenoh-password }]
+
+  mapping-robot:
+    <<: *mapping
+    profiles: ["robot"]
+    environment: { <<: *mapping-env, LFG_ZENOH_USER: mapping,
+                   LFG_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password }
+    secrets: [{ source: mapping-password, target: zenoh-password }]
+
+  planner-robot:
+    <<: *planner
+    profiles: ["robot"]
+    environment: { <<: *planner-env, LFG_ZENOH_USER: planner,
+                   LFG_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password }
+    secrets: [{ source: planner-password, target: zenoh-password }]
+
 volumes:
   llm-cache: {}
+
+# made by deploy/make-secrets.sh, never committed (deploy/secrets/ is ignored)
+secrets:
+  zenoh-users: { file: ./deploy/secrets/zenoh-users.txt }
+  ca: { file: ./deploy/secrets/ca.pem }
+  robot-key: { file: ./deploy/secrets/robot-key.pem }
+  robot-cert: { file: ./deploy/secrets/robot-cert.pem }
+  laptop-key: { file: ./deploy/secrets/laptop-key.pem }
+  laptop-cert: { file: ./deploy/secrets/laptop-cert.pem }
+  sim-password: { file: ./deploy/secrets/sim-password }
+  perception-password: { file: ./deploy/secrets/perception-password }
+  mapping-password: { file: ./deploy/secrets/mapping-password }
+  planner-password: { file: ./deploy/secrets/planner-password }

@@ -11,6 +11,7 @@ import json
 import math
 import sys
 import threading
+import urllib.parse
 from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, Callable
@@ -195,7 +196,7 @@ class _ChatHandler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:
         length = int(self.headers.get("Content-Length") or 0)
         raw = self.rfile.read(length) if length else b""
-        if self.path.rstrip("/") != "/v1/chat/completions":
+        if urllib.parse.urlsplit(self.path).path.rstrip("/") != "/v1/chat/completions":  # a query may carry a key
             self._send_json(404, _error_body(404, f"no route for POST {self.path}"))
             return
         try:

@@ -42,9 +42,10 @@ def free_endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
 
 
-def router_reachable(endpoint: str) -> bool:
+def router_reachable(endpoint: str, credentials: tuple[str, str] | None = None) -> bool:
     try:
-        session = zenoh.open(zenoh_config("client", connect=[endpoint], connect_attempt_ms=500))
+        session = zenoh.open(zenoh_config("client", connect=[endpoint], connect_attempt_ms=500,
+                                          credentials=credentials))
     except zenoh.ZError:
         return False
     session.close()
@@ -62,7 +63,8 @@ def alive_services(session: zenoh.Session, robot: str) -> set[str]:
 
 @dataclass
 class Stack:
-    """Processes of one stack. `env` adds settings (LFG_*) to every child's environment.
+    """Processes of one stack. `env` adds settings (LFG_*) to every child's environment, `service_env` to one
+    service's (its Zenoh user, say); `credentials` log the stack's own sessions in to a router that asks.
 
     With `own_ports` (as `on_free_ports` makes it), a service that finds its REST port taken, or a router
     its listening port, is started again on another: a free port is picked before the child binds it,
@@ -74,6 +76,8 @@ class Stack:
     router_endpoint: str = DEFAULT_ROUTER_ENDPOINT
     http_ports: dict[str, int] = field(default_factory=lambda: dict(DEFAULT_PORTS))
     env: dict[str, str] = field(default_factory=dict)
+    service_env: dict[str, dict[str, str]] = field(default_factory=dict)
+    credentials: tuple[str, str] | None = None
     log_dir: Path | None = None
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
     own_ports: bool = False
@@ -93,6 +97,7 @@ class Stack:
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH", "")]))
         if service:
             env[f"LFG_{service.upper()}_HTTP_PORT"] = str(self.http_ports[service])
+            env.update(self.service_env.get(service, {}))
         return env
 
     def _spawn(self, name: str, module: str, service: str | None = None) -> None:
@@ -113,10 +118,10 @@ class Stack:
     def ensure(self, services: tuple[str, ...] = ROBOT_SERVICES, timeout_s: float = 60.0) -> list[str]:
         """Start the router and whichever services are not already up; returns what it started."""
         started: list[str] = []
-        if not router_reachable(self.router_endpoint):
+        if not router_reachable(self.router_endpoint, self.credentials):
             self._start_router(timeout_s)
             started.append("router")
-        session = open_session([self.router_endpoint], timeout_s=timeout_s)
+        session = open_session([self.router_endpoint], timeout_s=timeout_s, credentials=self.credentials)
         try:
             missing = [s for s in services if s not in alive_services(session, self.robot_id)]
             for service in missing:

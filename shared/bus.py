@@ -21,9 +21,14 @@ class BusUnavailable(RuntimeError):
 
 
 def zenoh_config(mode: str, connect: list[str] | None = None, listen: list[str] | None = None,
-                 connect_attempt_ms: int = 1000, extra_file: Path | None = None) -> zenoh.Config:
+                 connect_attempt_ms: int = 1000, extra_file: Path | None = None,
+                 credentials: tuple[str, str] | None = None) -> zenoh.Config:
     """A Zenoh config with explicit endpoints and multicast scouting off (it breaks inside containers)."""
     config = zenoh.Config.from_file(str(extra_file)) if extra_file else zenoh.Config()
+    if credentials is not None:
+        user, password = credentials
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     if connect:
@@ -35,17 +40,22 @@ def zenoh_config(mode: str, connect: list[str] | None = None, listen: list[str] 
     return config
 
 
-def open_session(endpoints: list[str], timeout_s: float = 60.0, extra_file: Path | None = None) -> zenoh.Session:
+def open_session(endpoints: list[str], timeout_s: float = 60.0, extra_file: Path | None = None,
+                 credentials: tuple[str, str] | None = None) -> zenoh.Session:
     """Open a client session, retrying until a router answers: services may start before the router."""
     deadline = time.monotonic() + timeout_s
     attempt = 0
     while True:
         attempt += 1
         try:
-            return zenoh.open(zenoh_config("client", connect=endpoints, extra_file=extra_file))
+            return zenoh.open(zenoh_config("client", connect=endpoints, extra_file=extra_file,
+                                           credentials=credentials))
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
-                raise BusUnavailable(f"no Zenoh router at {endpoints} after {timeout_s:.0f} s: {exc}") from exc
+                # a router that refuses the login looks like no router to the client: name both
+                login = (f" as user {credentials[0]!r}" if credentials else " without credentials")
+                raise BusUnavailable(f"no Zenoh router at {endpoints} accepted a session{login} within "
+                                     f"{timeout_s:.0f} s (none running, or it refused the login): {exc}") from exc
             if attempt % 10 == 0:  # every 5 s; a router that is just starting needs a moment
                 log.warning("waiting for the Zenoh router", extra={"endpoints": endpoints, "attempt": attempt})
             time.sleep(min(0.5, max(0.0, deadline - time.monotonic())))

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from shared.geometry import FORWARD_STEP_M, ROBOT_RADIUS_M, TURN_DEG, CameraModel
@@ -41,6 +41,32 @@ class BusSettings(ServiceSettings):
     http_host: str = "127.0.0.1"
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
     zenoh_config_file: Path | None = Field(None, description="optional Zenoh JSON5 config (TLS, auth) merged in")
+    zenoh_user: str = Field("", description="the user a router with user/password authentication knows")
+    zenoh_password_file: Path | None = Field(None, description="a file holding the password (a Docker secret)")
+    zenoh_password: SecretStr | None = Field(None, description="the password itself, where no file is used")
+
+    @field_validator("zenoh_config_file", "zenoh_password_file", "zenoh_password", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: object) -> object:
+        return None if value == "" else value
+
+    @model_validator(mode="after")
+    def _credentials_complete(self) -> "BusSettings":
+        has_password = self.zenoh_password_file is not None or self.zenoh_password is not None
+        if bool(self.zenoh_user) != has_password:
+            raise ValueError("LFG_ZENOH_USER and a password (LFG_ZENOH_PASSWORD_FILE or LFG_ZENOH_PASSWORD) go "
+                             "together")
+        if self.zenoh_password_file is not None and not self.zenoh_password_file.is_file():
+            raise ValueError(f"LFG_ZENOH_PASSWORD_FILE: no file {self.zenoh_password_file}")
+        return self
+
+    def credentials(self) -> tuple[str, str] | None:
+        """(user, password) for the router's user/password authentication, or None."""
+        if not self.zenoh_user:
+            return None
+        if self.zenoh_password_file is not None:
+            return self.zenoh_user, self.zenoh_password_file.read_text().strip()
+        return self.zenoh_user, self.zenoh_password.get_secret_value()
 
     @field_validator("log_level", mode="before")
     @classmethod

@@ -39,7 +39,8 @@ _STREAM_TYPES = stream_types()
 @dataclass(frozen=True)
 class _Route:
     stream: Stream | None
-    handler: Callable[..., None]
+    handler: Callable[..., Any]
+    request_type: type[Message] | None = None  # queries only
 
 
 class ServiceMetrics:
@@ -89,10 +90,12 @@ class ServiceContext:
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def queryable(self, path: str, handler: Callable[[bytes], bytes], robot: str | None = None) -> None:
-        """A request/reply endpoint; `handler` runs on the loop thread and returns the reply payload."""
+    def queryable(self, path: str, request_type: type[Message], handler: Callable[[Message], Message],
+                  robot: str | None = None) -> None:
+        """A request/reply endpoint. The request is decoded and checked like a stream's messages (its robot id
+        must be the key's); `handler` runs on the loop thread and returns the reply message."""
         key = key_expr(robot or self.robot_id, path)
-        route = _Route(None, handler)
+        route = _Route(None, handler, request_type)
 
         def on_query(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -235,7 +238,7 @@ class ServiceRunner:
 
     def _run(self, http_socket: socket.socket) -> None:
         self._session = open_session(self.settings.router_endpoints, self.settings.connect_timeout_s,
-                                     self.settings.zenoh_config_file)
+                                     self.settings.zenoh_config_file, self.settings.credentials())
         ctx = ServiceContext(self.shell.name, self.settings, self._session, self.metrics, self.inbox)
         token = None
         try:
@@ -300,27 +303,38 @@ class ServiceRunner:
             return
         stream = route.stream
         self.metrics.received.labels(stream.path).inc()
-        try:
-            message = decode(envelope.payload, _STREAM_TYPES[stream])
-            if message.robot_id != robot_of(envelope.key):
-                raise DecodeError("robot_mismatch", f"{message.robot_id!r} published on {envelope.key}")
-        except (DecodeError, KeyExprError) as exc:
-            reason = getattr(exc, "reason", "bad_key")
-            self.metrics.rejected.labels(stream.path, reason).inc()
-            if self._warn("reject", stream, reason):
-                log.warning("message rejected", extra={"stream": stream.path, "reason": reason,
-                                                       "detail": str(exc)[:300], "key": envelope.key})
+        message = self._decode(envelope, _STREAM_TYPES[stream], stream.path)
+        if isinstance(message, str):
             return
         started = time.perf_counter()
         self._guarded(stream.path, lambda: route.handler(message))
         self.metrics.handler_seconds.labels(stream.path).observe(time.perf_counter() - started)
 
+    def _decode(self, envelope: Envelope, message_type: type[Message], what: str) -> Message | str:
+        """The message, or why it was rejected (counted and logged): bad bytes, or a robot id that is not the
+        key's (a message for one robot must not act on another)."""
+        try:
+            message = decode(envelope.payload, message_type)
+            if message.robot_id != robot_of(envelope.key):
+                raise DecodeError("robot_mismatch", f"{message.robot_id!r} sent on {envelope.key}")
+            return message
+        except (DecodeError, KeyExprError) as exc:
+            reason = getattr(exc, "reason", "bad_key")
+            self.metrics.rejected.labels(what, reason).inc()
+            if self._warn("reject", what, reason):
+                log.warning("message rejected", extra={"stream": what, "reason": reason,
+                                                       "detail": str(exc)[:300], "key": envelope.key})
+            return f"{reason}: {exc}"
+
     def _answer(self, envelope: Envelope) -> None:
         query: zenoh.Query = envelope.query
         try:
-            reply = envelope.route.handler(envelope.payload)
-            query.reply(query.key_expr, reply)
-        except DecodeError as exc:
+            request = self._decode(envelope, envelope.route.request_type, "query")
+            if isinstance(request, str):
+                query.reply_err(request.encode())
+                return
+            query.reply(query.key_expr, encode(envelope.route.handler(request)))
+        except DecodeError as exc:  # a handler's own refusal of a well-formed request
             self.metrics.rejected.labels("query", exc.reason).inc()
             query.reply_err(str(exc).encode())
         except Exception as exc:

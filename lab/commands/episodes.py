@@ -155,7 +155,8 @@ def _cmd_episode(args: argparse.Namespace) -> int:
         started = stack.ensure(services_for(args.method))
         if started:
             log.info("started", extra={"processes": started})
-        session = open_session(bus.router_endpoints, timeout_s=30)
+        session = open_session(bus.router_endpoints, timeout_s=30, extra_file=bus.zenoh_config_file,
+                               credentials=bus.credentials())
         recorder = EpisodeRecorder(session, bus.robot_id) if args.plot else None
         try:
             wall = time.monotonic()

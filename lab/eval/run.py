@@ -68,7 +68,8 @@ def _run_locked(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path
         for m, pending in pending_turns(methods, jobs, results, turn):
             # a request to the embedded model may queue behind others on 2 shared cores: a 30 s HTTP timeout
             # would fail it, leave clusters unscored and make the episode depend on timing
-            env = {"LFG_LOG_LEVEL": "WARNING", **scores_wait_env(scores_wait_s),
+            # a benchmark measures the method, so the robot's spending limit is off (LFG_LLM_MAX_SETS_PER_MIN)
+            env = {"LFG_LOG_LEVEL": "WARNING", "LFG_LLM_MAX_SETS_PER_MIN": "0", **scores_wait_env(scores_wait_s),
                    "LFG_LLM_TIMEOUT_S": os.environ.get("LFG_LLM_TIMEOUT_S", str(max(30.0, scores_wait_s))),
                    "LFG_LLM_CACHE_PATH": str((out_dir / "llm-cache.sqlite").resolve()), **(extra_env or {}),
                    **m.env()}

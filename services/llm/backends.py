@@ -146,8 +146,21 @@ def _usage_count(usage: Any, key: str) -> int:
     return int(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else 0
 
 
+def redact_url(url: str) -> str:
+    """The URL as it may be shown: credentials in its user part and every query value hidden
+    (`https://u:p@host/v1?key=k` -> `https://***@host/v1?key=***`)."""
+    parts = httpx.URL(url)
+    query = "&".join(f"{name}={_REDACTED}" for name, _ in parts.params.multi_items())
+    shown = parts.copy_with(username=None, password=None, query=query.encode() if query else None)
+    text = str(shown)
+    if parts.userinfo:
+        text = text.replace("://", f"://{_REDACTED}@", 1)
+    return text
+
+
 class OpenAIChatClient:
-    """POSTs to {base_url}/chat/completions; safe to construct in one thread and use in another's loop."""
+    """POSTs to {base_url}/chat/completions; safe to construct in one thread and use in another's loop. Its
+    `base_url` and error messages show the URL redacted (`redact_url`); only requests use it as given."""
 
     def __init__(self, base_url: str, model: str, api_key: str | None = None, *, timeout_s: float = 30.0,
                  max_retries: int = 3, backoff_s: float = 0.5, max_backoff_s: float = 8.0,
@@ -157,9 +170,11 @@ class OpenAIChatClient:
             raise ValueError(f"concurrency must be >= 1, got {concurrency}")
         if max_retries < 0:
             raise ValueError(f"max_retries must be >= 0, got {max_retries}")
-        self.base_url = base_url.rstrip("/")
+        given = httpx.URL(base_url.rstrip("/"))
+        self._url = str(given.copy_with(path=given.path.rstrip("/") + "/chat/completions"))
+        self.base_url = redact_url(str(given))
+        self.url = redact_url(self._url)  # for messages
         self.model = model
-        self.url = f"{self.base_url}/chat/completions"
         self.timeout_s = timeout_s
         self.max_retries = max_retries
         self.backoff_s = backoff_s
@@ -167,6 +182,8 @@ class OpenAIChatClient:
         self.max_retry_after_s = max_retry_after_s
         self.concurrency = concurrency
         self._api_key = api_key or None
+        # what a server may echo back in an error body: hidden from every message
+        self._secrets = [v for v in (api_key, given.password, *(v for _, v in given.params.multi_items())) if v]
         self._sleep = asyncio.sleep  # tests replace it to observe backoff delays without waiting
         self._http: httpx.AsyncClient | None = None
         self._semaphore: asyncio.Semaphore | None = None
@@ -267,7 +284,7 @@ class OpenAIChatClient:
         http, semaphore = self._bind_loop()
         async with semaphore:
             try:
-                response = await http.post(self.url, json=body)
+                response = await http.post(self._url, json=body)
             except httpx.TimeoutException as exc:
                 return _Failure("timeout", f"no answer from {self.url} within {self.timeout_s:g} s "
                                            f"({type(exc).__name__}, attempt {attempt})")
@@ -322,8 +339,10 @@ class OpenAIChatClient:
         return min(self.max_backoff_s, self.backoff_s * 2 ** retry_index)
 
     def _redact(self, text: str) -> str:
-        """Servers sometimes echo request headers in error bodies; the key must not travel on in errors."""
-        return text.replace(self._api_key, _REDACTED) if self._api_key else text
+        """Servers sometimes echo the request in error bodies; no key or token may travel on in errors."""
+        for secret in self._secrets:
+            text = text.replace(secret, _REDACTED)
+        return text
 
     def _count(self, *, requests: int = 0, attempts: int = 0) -> None:
         with self._stats_lock:

@@ -32,7 +32,8 @@ from services.llm.scorers.base import SamplingSettings, SetScores
 from services.llm.settings import LlmSettings
 from shared.embedding import checked_embedding_settings, load_embedding_scorer
 from shared.keys import ANY_ROBOT, LLM_USAGE, Stream
-from shared.messages import Clusters, ClusterScore, LlmUsage, LlmUsageQuery, Scores, decode, encode
+from shared.logs import OnceEvery
+from shared.messages import Clusters, ClusterScore, LlmUsage, LlmUsageQuery, Scores
 from shared.runner import ServiceContext, ServiceShell, ServiceStartError
 
 log = logging.getLogger(__name__)
@@ -55,6 +56,9 @@ class _Job:
 
 @dataclass
 class _RobotQueue:
+    heard_s: float
+    tokens: float  # the rate limit's bucket: sets that may go to the model now
+    refilled_s: float
     running: _Job | None = None
     waiting: _Job | None = None
     episode_id: str | None = None
@@ -79,6 +83,7 @@ class LlmService(ServiceShell):
         # adds requests and tokens as replies come back, hence the lock
         self.usage: dict[tuple[str, str], Tally[str]] = {}
         self._usage_lock = threading.Lock()
+        self._warn = OnceEvery(100)
 
     # ------------------------------------------------------------------ start and stop
 
@@ -94,6 +99,12 @@ class LlmService(ServiceShell):
         self.set_seconds = Histogram("lfg_llm_set_seconds", "Time to score one cluster set",
                                      buckets=(0.01, 0.1, 0.5, 1, 2, 5, 10, 20, 60, 120), registry=r)
         self.in_flight = Gauge("lfg_llm_sets_in_flight", "Cluster sets being scored now", registry=r)
+        self.refused = Counter("lfg_llm_refused_total", "Cluster messages not scored: robot not allowed",
+                               ["reason"], registry=r)
+        self.forgotten = Counter("lfg_llm_robots_forgotten_total", "Robots forgotten after a silence", registry=r)
+        self.allowed = s.allowed_robots(ctx.robot_id)
+        # only a chat model spends (money, a GPU): the other scorers answer in milliseconds on this machine
+        self.sets_per_s = s.max_sets_per_min / 60.0 if self.needs == "chat" else 0.0
         embedder = None
         if self.needs == "embedding":
             embedder = load_embedding_scorer(self.embedding_settings)
@@ -109,7 +120,7 @@ class LlmService(ServiceShell):
             count_error=lambda reason: self.failures.labels(reason).inc(), embedder=embedder)
         self._loop_thread.start()
         ctx.subscribe(Stream.CLUSTERS, self.on_clusters, robot=ANY_ROBOT)
-        ctx.queryable(LLM_USAGE, self.on_usage_query, robot=ANY_ROBOT)
+        ctx.queryable(LLM_USAGE, LlmUsageQuery, self.on_usage_query, robot=ANY_ROBOT)
         log.info("llm scorer ready", extra={"variant": s.variant, "backend": s.backend, "model": model_name})
 
     def _start_backend(self, registry: Any) -> str:
@@ -149,10 +160,25 @@ class LlmService(ServiceShell):
 
     # ------------------------------------------------------------------ inputs
 
+    def _robot(self, robot_id: str) -> _RobotQueue | None:
+        """The robot's queue, heard now; None for a robot this service does not score for."""
+        if self.allowed is not None and robot_id not in self.allowed:
+            self.refused.labels("robot_not_allowed").inc()
+            if self._warn("robot_not_allowed"):
+                log.warning("clusters of a robot not in LFG_LLM_ROBOTS ignored", extra={"robot_id": robot_id})
+            return None
+        now = time.monotonic()
+        robot = self.robots.get(robot_id)
+        if robot is None:
+            robot = self.robots[robot_id] = _RobotQueue(heard_s=now, tokens=self.settings.max_sets_per_min,
+                                                        refilled_s=now)
+        robot.heard_s = now
+        return robot
+
     def on_clusters(self, message: Clusters) -> None:
-        if message.goal_category is None or not message.clusters:
+        robot = self._robot(message.robot_id)
+        if robot is None or message.goal_category is None or not message.clusters:
             return
-        robot = self.robots.setdefault(message.robot_id, _RobotQueue())
         if robot.episode_id != message.episode_id:
             robot.episode_id = message.episode_id
             robot.answered.clear()
@@ -176,16 +202,47 @@ class LlmService(ServiceShell):
             self.sets.labels("cached").inc()
             self._publish(job, hit)
             return
-        if robot.running is None:
-            self._start(robot, job)
-            return
-        if not set(robot.running.all_keys) & set(all_keys):
+        self._enqueue(robot, job)
+
+    def _enqueue(self, robot: _RobotQueue, job: _Job) -> None:
+        """Ask the model about `job` now if the robot's slot and rate limit allow, else let it wait (replacing
+        an older waiting set: only the newest matters)."""
+        if robot.running is not None and not set(robot.running.all_keys) & set(job.all_keys):
             self._cancel(robot.running, "disjoint")
-            self._start(robot, job)
-            return
+        if robot.running is None:
+            if self._spend(robot):
+                self._start(robot, job)
+                return
+            self.sets.labels("rate_limited").inc()
         if robot.waiting is not None:
             self.sets.labels("superseded").inc()
         robot.waiting = job
+
+    def _spend(self, robot: _RobotQueue) -> bool:
+        """Take one set from the robot's rate limit; False: it must wait (tick starts it when it may)."""
+        if self.sets_per_s <= 0:
+            return True
+        now = time.monotonic()
+        robot.tokens = min(self.settings.max_sets_per_min, robot.tokens + (now - robot.refilled_s) * self.sets_per_s)
+        robot.refilled_s = now
+        if robot.tokens < 1:
+            return False
+        robot.tokens -= 1
+        return True
+
+    def tick(self, now_s: float) -> None:
+        for robot_id, robot in list(self.robots.items()):
+            if now_s - robot.heard_s > self.settings.forget_robot_after_s:
+                for job in (robot.running, robot.waiting):
+                    if job is not None and job.future is not None:
+                        job.future.cancel()
+                del self.robots[robot_id]
+                self.forgotten.inc()
+                log.info("robot forgotten after its silence", extra={"robot_id": robot_id})
+                continue
+            if robot.running is None and robot.waiting is not None and self._spend(robot):
+                waiting, robot.waiting = robot.waiting, None
+                self._start(robot, waiting)
 
     def _count_usage(self, job: _Job, **counts: int) -> None:
         with self._usage_lock:
@@ -194,19 +251,18 @@ class LlmService(ServiceShell):
                 del self.usage[next(iter(self.usage))]
             self.usage.setdefault(key, Tally()).update(counts)
 
-    def on_usage_query(self, payload: bytes) -> bytes:
-        query = decode(payload, LlmUsageQuery)
+    def on_usage_query(self, query: LlmUsageQuery) -> LlmUsage:
         with self._usage_lock:
             counts = dict(self.usage.get((query.robot_id, query.episode_id), {}))
-        return encode(LlmUsage(robot_id=query.robot_id, seq=query.seq, stamp_s=time.time(),
-                               episode_id=query.episode_id, **counts))
+        return LlmUsage(robot_id=query.robot_id, seq=query.seq, stamp_s=time.time(), episode_id=query.episode_id,
+                        **counts)
 
     def _cancel(self, job: _Job, why: str) -> None:
         if job.future is not None and job.future.cancel():
             self.sets.labels(f"cancelled_{why}").inc()
             self._count_usage(job, sets_cancelled=1)
-        robot = self.robots[job.robot_id]
-        if robot.running is job:
+        robot = self.robots.get(job.robot_id)
+        if robot is not None and robot.running is job:
             robot.running = None
 
     def _start(self, robot: _RobotQueue, job: _Job) -> None:
@@ -222,7 +278,9 @@ class LlmService(ServiceShell):
     def _finished(self, job: _Job, future: concurrent.futures.Future) -> None:
         """On the loop thread: publish the answer and start the set that waited."""
         self.in_flight.dec()
-        robot = self.robots[job.robot_id]
+        robot = self.robots.get(job.robot_id)
+        if robot is None:  # forgotten meanwhile
+            return
         if robot.running is job:
             robot.running = None
         if not future.cancelled():
@@ -235,7 +293,7 @@ class LlmService(ServiceShell):
                 self.set_seconds.observe(result.latency_s)
                 self.sets.labels("scored" if not result.unscored() else "unscored").inc()
                 self._publish(job, result)
-        if robot.running is None and robot.waiting is not None:
+        if robot.running is None and robot.waiting is not None and self._spend(robot):
             waiting, robot.waiting = robot.waiting, None
             self._start(robot, waiting)
 
@@ -266,7 +324,10 @@ class LlmService(ServiceShell):
                 "base_url": self.client.base_url if self.client else None,
                 "scorer": self.scorer.describe() if hasattr(self, "scorer") else {},
                 "client": self.client.stats() if self.client else {}, "totals": dict(self.totals),
+                "allowed_robots": sorted(self.allowed) if self.allowed is not None else "*",
+                "max_sets_per_min": s.max_sets_per_min if self.sets_per_s > 0 else None,
                 "robots": {rid: {"episode_id": r.episode_id, "answered_sets": len(r.answered),
+                                 "silent_s": round(time.monotonic() - r.heard_s, 1),
                                  "running": r.running.set_key if r.running else None,
                                  "waiting": r.waiting.set_key if r.waiting else None}
                            for rid, r in self.robots.items()}}

@@ -10,6 +10,7 @@ from pydantic_settings import SettingsConfigDict
 
 from services.llm.scorers import SCORERS, scorer_row
 from shared.config import DEFAULT_PORTS, ServiceSettings
+from shared.keys import validate_chunk
 
 
 class LlmSettings(ServiceSettings):
@@ -45,6 +46,26 @@ class LlmSettings(ServiceSettings):
     max_labels_per_cluster: int = Field(10, ge=1, le=32)
     cache_path: Path | None = Field(Path("runs/llm-cache.sqlite"), description="SQLite answer cache; empty: off")
     reasonings_kept: int = Field(3, ge=0, le=8, description="sampled reasonings published with the scores")
+    robots: str = Field("", description="robot ids whose clusters are scored, comma separated; empty: this "
+                        "service's own robot (LFG_ROBOT_ID); *: any robot on the bus")
+    max_sets_per_min: float = Field(30.0, ge=0, description="chat scorers, per robot: cluster sets sent to the "
+                                    "model per minute at most (a burst of as many; later ones wait); 0: no limit")
+    forget_robot_after_s: float = Field(600.0, gt=0, description="a robot silent this long is forgotten")
+
+    @field_validator("robots")
+    @classmethod
+    def _robot_ids(cls, value: str) -> str:
+        for robot in value.split(","):
+            if robot.strip() not in ("", "*"):
+                validate_chunk(robot.strip(), "LFG_LLM_ROBOTS robot id")
+        return value
+
+    def allowed_robots(self, own_robot: str) -> frozenset[str] | None:
+        """The robots this service scores for; None: any."""
+        robots = {r.strip() for r in self.robots.split(",") if r.strip()}
+        if "*" in robots:
+            return None
+        return frozenset(robots or {own_robot})
 
     @field_validator("cache_path", "gguf_path", "api_key", mode="before")
     @classmethod

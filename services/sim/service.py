@@ -48,8 +48,6 @@ from shared.messages import (
     Frame,
     Task,
     WirePose,
-    decode,
-    encode,
 )
 from shared.runner import ServiceContext, ServiceShell
 
@@ -113,7 +111,7 @@ class SimService(ServiceShell):
         self.episodes_total = Counter("lfg_sim_episodes_total", "Episodes ended", ["end_reason"], registry=r)
         self.render_seconds = Histogram("lfg_sim_render_seconds", "Render time per frame", registry=r)
         ctx.subscribe(Stream.ACTION, self.on_action)
-        ctx.queryable(EPISODE_CONTROL, self.on_episode_request)
+        ctx.queryable(EPISODE_CONTROL, EpisodeRequest, self.on_episode_request)
         router = APIRouter()
         router.add_api_route("/episode", self.episode_summary, methods=["GET"])
         router.add_api_route("/results", lambda: self.results[-100:], methods=["GET"])
@@ -135,8 +133,7 @@ class SimService(ServiceShell):
             self.worlds.popitem(last=False)
         return loaded
 
-    def on_episode_request(self, payload: bytes) -> bytes:
-        request = decode(payload, EpisodeRequest)
+    def on_episode_request(self, request: EpisodeRequest) -> EpisodeStarted:
         try:
             house_name, world, episodes = self._load_world(request)
             base_id = f"{house_name}-s{request.seed}-e{request.episode_index}"
@@ -170,10 +167,9 @@ class SimService(ServiceShell):
         self.ctx.publish(Stream.TASK, Task, episode_id=episode_id, goal_category=spec.object_category,
                          max_steps=request.max_steps)
         self._send_frame()
-        started = EpisodeStarted(robot_id=self.ctx.robot_id, seq=0, stamp_s=time.time(), episode_id=episode_id,
-                                 house=house_name, goal_category=spec.object_category,
-                                 geodesic_start_m=self.episode.geodesic_start_m)
-        return encode(started)
+        return EpisodeStarted(robot_id=self.ctx.robot_id, seq=0, stamp_s=time.time(), episode_id=episode_id,
+                              house=house_name, goal_category=spec.object_category,
+                              geodesic_start_m=self.episode.geodesic_start_m)
 
     # ------------------------------------------------------------------ stepping
 

@@ -65,7 +65,7 @@ def llm_stack(scripted, tmp_path_factory) -> Stack:
         "LFG_LLM_BACKEND": "openai", "LFG_LLM_BASE_URL": scripted.base_url, "LFG_LLM_MODEL": "scripted",
         "LFG_LLM_N_SAMPLES": "3", "LFG_LLM_TIMEOUT_S": "0.5", "LFG_LLM_MAX_RETRIES": "1",
         "LFG_LLM_BACKOFF_S": "0.05", "LFG_LLM_MAX_RETRY_AFTER_S": "0.2", "LFG_LLM_CACHE_PATH": "",
-        "LFG_SIM_ACTION_TIMEOUT_S": "8"})
+        "LFG_SIM_ACTION_TIMEOUT_S": "8", "LFG_LLM_ROBOTS": "itllm,other-robot,queue-robot"})
     with stack:
         stack.ensure(ALL_SERVICES, timeout_s=90)
         yield stack
@@ -145,7 +145,7 @@ def test_llm_fault_leaves_clusters_unscored_and_the_robot_explores_like_fbe(faul
         (fbe.steps, fbe.success, round(fbe.path_length_m, 6))
 
 
-def test_llm_service_answers_clusters_of_any_robot(llm_stack, llm_session, scripted):
+def test_llm_service_answers_the_clusters_of_every_robot_it_is_allowed(llm_stack, llm_session, scripted):
     scripted.script = Script(reply="Reasoning: scripted.\nAnswer: 2")
     got: list[Scores] = []
     sub = llm_session.declare_subscriber(key_expr("other-robot", Stream.SCORES),

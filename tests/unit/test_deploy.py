@@ -6,6 +6,7 @@ import pytest
 import yaml
 import zenoh
 
+from lab.stack import ROBOT_SERVICES
 from shared.config import DEFAULT_PORTS, ServiceSettings
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -61,20 +62,57 @@ def test_router_configs_are_valid_zenoh_configs(name):
     assert '"router"' in config.get_json("mode")
 
 
-def test_robot_router_lets_only_the_planner_publish_actions():
-    config = zenoh.Config.from_file(str(ROOT / "deploy" / "router-robot.json5"))
+def _acl() -> dict:
     import json
 
-    acl = json.loads(config.get_json("access_control"))
-    assert acl["enabled"] is True
+    return json.loads(zenoh.Config.from_file(str(ROOT / "deploy" / "router-robot.json5")).get_json("access_control"))
+
+
+def _granted(acl: dict, message: str, key: str) -> set[str]:
+    """Users an allow rule lets send `message` (ingress) on a key expression that intersects `key`."""
     rules = {r["id"]: r for r in acl["rules"]}
     subjects = {s["id"]: s for s in acl["subjects"]}
+    users = set()
     for policy in acl["policies"]:
-        for rule_id in policy["rules"]:
-            rule = rules[rule_id]
-            if "lfg/*/cmd/action" in rule["key_exprs"] and rule["permission"] == "allow":
-                users = {u for s in policy["subjects"] for u in subjects[s]["usernames"]}
-                assert users == {"planner"}
-    denied = {u for p in acl["policies"] for r in p["rules"] if rules[r]["permission"] == "deny"
-              for s in p["subjects"] for u in subjects[s]["usernames"]}
-    assert {"sim", "perception", "mapping", "llm"} <= denied
+        for rule in (rules[r] for r in policy["rules"]):
+            if (rule["permission"] == "allow" and message in rule["messages"] and "ingress" in rule["flows"]
+                    and any(zenoh.KeyExpr(k).intersects(zenoh.KeyExpr(key)) for k in rule["key_exprs"])):
+                users |= {u for s in policy["subjects"] for u in subjects[s]["usernames"]}
+    return users
+
+
+def test_the_robot_router_denies_by_default_and_lets_only_the_planner_publish_actions():
+    acl = _acl()
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert _granted(acl, "put", "lfg/r1/cmd/action") == {"planner"}
+    assert _granted(acl, "put", "lfg/r1/sensors/frame") == {"sim"}
+    assert _granted(acl, "put", "lfg/r1/llm/scores") == {"llm", "laptop"}
+    assert _granted(acl, "query", "lfg/r1/sim/episode") == {"laptop", "operator"}
+
+
+def test_no_password_is_committed():
+    for path in (ROOT / "deploy").glob("*.json5"):
+        assert '"password"' not in path.read_text(), path.name
+
+
+def test_each_robot_service_logs_in_as_its_own_user_with_a_password_from_a_secret(compose):
+    acl_users = {u for s in _acl()["subjects"] for u in s["usernames"]}
+    for name in ROBOT_SERVICES:
+        service = compose["services"][f"{name}-robot"]
+        assert service["profiles"] == ["robot"] and service["command"] == ["python", "-m", f"services.{name}"]
+        env = service["environment"]
+        assert env["LFG_ZENOH_USER"] == name and name in acl_users
+        secret = service["secrets"][0]
+        assert f"/run/secrets/{secret['target']}" == env["LFG_ZENOH_PASSWORD_FILE"]
+        assert secret["source"] in compose["secrets"]
+    for service in compose["services"].values():
+        for secret in service.get("secrets", []):
+            assert secret["source"] in compose["secrets"]
+
+
+def test_the_laptop_router_gets_its_login_from_the_compose_file_as_a_valid_config(compose):
+    command = compose["services"]["router-laptop"]["command"]
+    key, value = command[command.index("--cfg") + 1].split(":", 1)
+    config = zenoh.Config.from_file(str(ROOT / "deploy" / "router-laptop.json5"))
+    config.insert_json5(key, value.replace("${LFG_ZENOH_LAPTOP_PASSWORD:-}", "pw"))
+    assert '"laptop"' in config.get_json("transport/auth/usrpwd/user")

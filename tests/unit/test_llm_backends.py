@@ -178,6 +178,19 @@ def test_4xx_is_not_retried_and_carries_status_and_excerpt(server: ScriptedLLMSe
     assert client.stats()["retries"] == {} and client.stats()["failures"] == {"http_4xx": 1}
 
 
+def test_credentials_in_the_url_are_used_but_never_shown(server: ScriptedLLMServer) -> None:
+    """Some gateways take their token in the URL (`https://user:token@host/v1?key=...`): the requests carry it,
+    the client's base_url (/state) and its error messages do not."""
+    server.script = Script(always_status=400)
+    url = server.base_url.replace("http://", "http://svc:pw-SECRET@") + "?key=q-SECRET"
+    client = make_client(url)
+    assert "SECRET" not in client.base_url and client.base_url.startswith("http://***@127.0.0.1:")
+    assert "SECRET" not in repr(client)
+    error = chat_error(client)
+    assert error.status == 400 and "SECRET" not in str(error), str(error)
+    assert server.request_count == 1  # the request went out, with the URL as given
+
+
 @pytest.mark.parametrize("body", [b"<html>upstream exploded</html>", b'{"choices": []}',
                                   b'{"choices": [{"text": "completion-style"}]}', b'["not", "an", "object"]',
                                   b'{"choices": [{"message": {"content": 42}}]}'])

@@ -26,6 +26,17 @@ def test_api_key_is_read_from_the_environment_but_never_shown(monkeypatch):
     assert "sk-very-secret" not in repr(settings) and "sk-very-secret" not in str(settings.model_dump())
 
 
+def test_the_llm_scores_its_own_robot_unless_told_which_robots(monkeypatch):
+    assert LlmSettings().allowed_robots("r7") == {"r7"}
+    monkeypatch.setenv("LFG_LLM_ROBOTS", "r1, r2")
+    assert LlmSettings().allowed_robots("r7") == {"r1", "r2"}
+    monkeypatch.setenv("LFG_LLM_ROBOTS", "*")
+    assert LlmSettings().allowed_robots("r7") is None
+    monkeypatch.setenv("LFG_LLM_ROBOTS", "r1,lfg/*")
+    with pytest.raises(ValidationError, match="LFG_LLM_ROBOTS robot id 'lfg/\\*'"):
+        LlmSettings()
+
+
 def test_empty_values_mean_off(monkeypatch):
     monkeypatch.setenv("LFG_LLM_CACHE_PATH", "")
     monkeypatch.setenv("LFG_LLM_API_KEY", "")

@@ -20,7 +20,7 @@ from services.llm.settings import LlmSettings
 from services.sim.service import EpisodeRequestError, SimService
 from services.sim.worlds import WORLDS, WorldRequestError, load_world, seeded
 from shared.config import SimSettings
-from shared.messages import ClusterInfo, EpisodeRequest, encode
+from shared.messages import ClusterInfo, EpisodeRequest, decode, encode
 
 
 def test_every_scorer_of_the_table_is_a_method_and_a_valid_setting():
@@ -66,7 +66,8 @@ def test_only_the_generated_worlds_are_made_by_their_seed():
 def test_an_unknown_world_is_refused_by_the_sim_and_the_benchmark(tmp_path):
     with pytest.raises(WorldRequestError, match="unknown world kind 'moon'; known: procedural, gibson, file"):
         load_world("moon", None, 0, tmp_path)
-    request = encode(EpisodeRequest(robot_id="r1", seq=1, stamp_s=time.time(), world="moon", seed=0))
+    request = decode(encode(EpisodeRequest(robot_id="r1", seq=1, stamp_s=time.time(), world="moon", seed=0)),
+                     EpisodeRequest)
     with pytest.raises(EpisodeRequestError, match="unknown world kind 'moon'; known: procedural"):
         SimService(SimSettings()).on_episode_request(request)  # the wire takes the name, the sim's table not
     with pytest.raises(EvalError, match="unknown world kind 'moon'"):
