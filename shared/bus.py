@@ -31,6 +31,8 @@ def zenoh_config(mode: str, connect: list[str] | None = None, listen: list[str] 
         config.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
+    if mode == "client":  # latched streams' caches order their samples by timestamp
+        config.insert_json5("timestamping/enabled", "true")
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(connect))
         if mode == "client":

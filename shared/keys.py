@@ -23,6 +23,9 @@ class StreamSpec(NamedTuple):
     path: str
     # BLOCK for payloads that must not be dropped under load (frames, maps); DROP for telemetry.
     congestion_control: zenoh.CongestionControl
+    # latched: the publisher keeps its last message and a subscriber that joins later (a restarted service)
+    # gets it at once (Zenoh's advanced publisher/subscriber: a cache of one and history)
+    latched: bool = False
 
 
 _BLOCK = zenoh.CongestionControl.BLOCK
@@ -33,7 +36,7 @@ class Stream(Enum):
     """Every pub/sub stream of the system; a typo in a stream name fails at import, not at run time."""
 
     FRAME = StreamSpec("sensors/frame", _BLOCK)
-    TASK = StreamSpec("episode/task", _BLOCK)
+    TASK = StreamSpec("episode/task", _BLOCK, latched=True)
     DETECTIONS = StreamSpec("perception/detections", _BLOCK)
     MAP_GRID = StreamSpec("map/grid", _BLOCK)
     MAP_SNAPSHOT = StreamSpec("map/snapshot", _BLOCK)

@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import uvicorn
 import zenoh
+import zenoh.ext
 from fastapi import APIRouter, FastAPI, Response
 from fastapi.responses import JSONResponse, PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
@@ -74,7 +75,7 @@ class ServiceContext:
         self.registry = metrics.registry
         self.session = session
         self._inbox = inbox
-        self._publishers: dict[tuple[str, Stream], zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, Stream], Any] = {}  # zenoh.Publisher or zenoh.ext.AdvancedPublisher
         self._seq = 0
         self._declared: list[Any] = []
         self.routers: list[APIRouter] = []
@@ -88,7 +89,11 @@ class ServiceContext:
             self._inbox.put(Envelope("sample", str(sample.key_expr), sample.payload.to_bytes(),
                                      route=route, received_s=time.monotonic()))
 
-        self._declared.append(self.session.declare_subscriber(key, on_sample))
+        if stream.value.latched:
+            history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
+            self._declared.append(zenoh.ext.declare_advanced_subscriber(self.session, key, on_sample, history=history))
+        else:
+            self._declared.append(self.session.declare_subscriber(key, on_sample))
 
     def queryable(self, path: str, request_type: type[Message], handler: Callable[[Message], Message],
                   robot: str | None = None) -> None:
@@ -115,12 +120,19 @@ class ServiceContext:
         message = message_type(robot_id=robot, seq=self._seq, stamp_s=time.time(), **fields)
         publisher = self._publishers.get((robot, stream))
         if publisher is None:
-            publisher = self.session.declare_publisher(
-                key_expr(robot, stream), congestion_control=stream.value.congestion_control)
+            publisher = self._declare_publisher(robot, stream)
             self._publishers[(robot, stream)] = publisher
         publisher.put(encode(message))
         self.metrics.published.labels(stream.path).inc()
         return message
+
+    def _declare_publisher(self, robot: str, stream: Stream) -> Any:
+        key, congestion = key_expr(robot, stream), stream.value.congestion_control
+        if stream.value.latched:
+            return zenoh.ext.declare_advanced_publisher(self.session, key, congestion_control=congestion,
+                                                        cache=zenoh.ext.CacheConfig(max_samples=1),
+                                                        publisher_detection=True)
+        return self.session.declare_publisher(key, congestion_control=congestion)
 
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run `fn` on the service's loop thread: how a worker thread hands results back (thread-safe)."""
