@@ -23,31 +23,38 @@ class StreamSpec(NamedTuple):
     path: str
     # BLOCK for payloads that must not be dropped under load (frames, maps); DROP for telemetry.
     congestion_control: zenoh.CongestionControl
-    # latched: the publisher keeps its last message and a subscriber that joins later (a restarted service)
-    # gets it at once (Zenoh's advanced publisher/subscriber: a cache of one and history)
+    # recovered: the publisher keeps its last `cache` messages, and a subscriber that missed some (the router
+    # restarted, a link was cut) asks for them again: Zenoh's advanced publisher and subscriber
+    cache: int = 0
+    # latched: a subscriber that joins later (a service started again) gets the last message at once
     latched: bool = False
 
 
 _BLOCK = zenoh.CongestionControl.BLOCK
 _DROP = zenoh.CongestionControl.DROP
+RECOVERY_CACHE = 64  # messages per publisher: at 10 Hz, outages of several seconds (frames are ~150 kB)
+
+
+def _reliable(path: str, latched: bool = False) -> StreamSpec:
+    return StreamSpec(path, _BLOCK, RECOVERY_CACHE, latched)
 
 
 class Stream(Enum):
     """Every pub/sub stream of the system; a typo in a stream name fails at import, not at run time."""
 
-    FRAME = StreamSpec("sensors/frame", _BLOCK)
-    TASK = StreamSpec("episode/task", _BLOCK, latched=True)
-    DETECTIONS = StreamSpec("perception/detections", _BLOCK)
-    MAP_GRID = StreamSpec("map/grid", _BLOCK)
-    MAP_SNAPSHOT = StreamSpec("map/snapshot", _BLOCK)
-    FRONTIERS = StreamSpec("map/frontiers", _BLOCK)
-    CLUSTERS = StreamSpec("map/clusters", _BLOCK)
-    GOAL_SIGHTING = StreamSpec("map/goal", _BLOCK)
-    SCORES = StreamSpec("llm/scores", _BLOCK)
-    ACTION = StreamSpec("cmd/action", _BLOCK)
+    FRAME = _reliable("sensors/frame")
+    TASK = _reliable("episode/task", latched=True)
+    DETECTIONS = _reliable("perception/detections")
+    MAP_GRID = _reliable("map/grid")
+    MAP_SNAPSHOT = _reliable("map/snapshot")
+    FRONTIERS = _reliable("map/frontiers")
+    CLUSTERS = _reliable("map/clusters")
+    GOAL_SIGHTING = _reliable("map/goal")
+    SCORES = _reliable("llm/scores")
+    ACTION = _reliable("cmd/action")
     SUBGOAL = StreamSpec("planner/subgoal", _DROP)
     STATUS = StreamSpec("episode/status", _DROP)
-    RESULT = StreamSpec("episode/result", _BLOCK)
+    RESULT = _reliable("episode/result")
 
     @property
     def path(self) -> str:

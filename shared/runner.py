@@ -16,6 +16,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from datetime import timedelta
 from typing import Any, Callable
 
 import uvicorn
@@ -34,6 +35,8 @@ from shared.messages import DecodeError, Message, decode, encode, stream_types
 log = logging.getLogger(__name__)
 
 STATE_REFRESH_S = 0.2
+# how often a subscriber of a recovered stream asks the publishers' caches for what it missed
+RECOVERY_QUERY_PERIOD = timedelta(seconds=0.5)
 _STREAM_TYPES = stream_types()
 
 
@@ -76,7 +79,7 @@ class ServiceContext:
         self.session = session
         self._inbox = inbox
         self._publishers: dict[tuple[str, Stream], Any] = {}  # zenoh.Publisher or zenoh.ext.AdvancedPublisher
-        self._seq = 0
+        self._seq: dict[tuple[str, Stream], int] = {}  # per publisher: a gap in it is a lost message
         self._declared: list[Any] = []
         self.routers: list[APIRouter] = []
 
@@ -89,9 +92,12 @@ class ServiceContext:
             self._inbox.put(Envelope("sample", str(sample.key_expr), sample.payload.to_bytes(),
                                      route=route, received_s=time.monotonic()))
 
-        if stream.value.latched:
-            history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
-            self._declared.append(zenoh.ext.declare_advanced_subscriber(self.session, key, on_sample, history=history))
+        spec = stream.value
+        if spec.cache:
+            history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1) if spec.latched else None
+            self._declared.append(zenoh.ext.declare_advanced_subscriber(
+                self.session, key, on_sample, history=history,
+                recovery=zenoh.ext.RecoveryConfig(periodic_queries=RECOVERY_QUERY_PERIOD)))
         else:
             self._declared.append(self.session.declare_subscriber(key, on_sample))
 
@@ -116,8 +122,8 @@ class ServiceContext:
         expected = _STREAM_TYPES[stream]
         if message_type is not expected:
             raise TypeError(f"{stream.name} carries {expected.__name__}, not {message_type.__name__}")
-        self._seq += 1
-        message = message_type(robot_id=robot, seq=self._seq, stamp_s=time.time(), **fields)
+        seq = self._seq[(robot, stream)] = self._seq.get((robot, stream), 0) + 1
+        message = message_type(robot_id=robot, seq=seq, stamp_s=time.time(), **fields)
         publisher = self._publishers.get((robot, stream))
         if publisher is None:
             publisher = self._declare_publisher(robot, stream)
@@ -127,12 +133,13 @@ class ServiceContext:
         return message
 
     def _declare_publisher(self, robot: str, stream: Stream) -> Any:
-        key, congestion = key_expr(robot, stream), stream.value.congestion_control
-        if stream.value.latched:
-            return zenoh.ext.declare_advanced_publisher(self.session, key, congestion_control=congestion,
-                                                        cache=zenoh.ext.CacheConfig(max_samples=1),
-                                                        publisher_detection=True)
-        return self.session.declare_publisher(key, congestion_control=congestion)
+        key, spec = key_expr(robot, stream), stream.value
+        if spec.cache:
+            return zenoh.ext.declare_advanced_publisher(
+                self.session, key, congestion_control=spec.congestion_control,
+                cache=zenoh.ext.CacheConfig(max_samples=spec.cache), publisher_detection=True,
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=RECOVERY_QUERY_PERIOD.total_seconds()))
+        return self.session.declare_publisher(key, congestion_control=spec.congestion_control)
 
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run `fn` on the service's loop thread: how a worker thread hands results back (thread-safe)."""
