@@ -197,6 +197,8 @@ class PlannerSettings(ServiceSettings):
     target_reached_m: float = Field(0.5, gt=0, description="a frontier target this close is done with")
     turn_deg: float = Field(TURN_DEG, gt=0, le=180, description="the robot's turn step (a full turn = 360/turn_deg)")
     inputs_wait_s: float = Field(2.0, ge=0, description="how long a step waits for all map messages")
+    input_silence_s: float = Field(10.0, gt=0, description="while an episode runs, /healthz answers 503 when no "
+                                   "map came for this long (plus scores_wait_s)")
     scores_wait_s: float = Field(0.0, ge=0, description="lockstep: how long a step waits for the scores of a "
                                  "new cluster set (0: never wait, as on the robot)")
     local_embedding: bool = Field(False, description="hybrid: score new clusters at once on the robot with the "

@@ -28,7 +28,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, G
 
 from shared.bus import Envelope, Inbox, is_connected, open_session
 from shared.config import EXIT_PORT_IN_USE, BusSettings
-from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_key, robot_of
+from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_key, liveliness_pattern, robot_of
 from shared.logs import OnceEvery
 from shared.messages import DecodeError, Message, decode, encode, stream_types
 
@@ -180,6 +180,11 @@ class ServiceShell(ABC):
     def tick(self, now_s: float) -> None:
         """Periodic work on the loop thread (timeouts, realtime stepping)."""
 
+    def expected_inputs(self) -> dict[Stream, float]:
+        """The inputs that should be flowing now (an episode is running), each with the longest silence that
+        is still healthy; one silent for longer makes /healthz answer 503 `input_silent`."""
+        return {}
+
     def close(self) -> None:
         """Release what `setup` acquired (worker threads, servers, files); called once at the end."""
 
@@ -195,6 +200,10 @@ class ServiceRunner:
         self.ready = threading.Event()
         self.started_s = time.time()
         self._state: dict[str, Any] = {}
+        self._last_input_s: dict[Stream, float] = {}  # loop thread only
+        self._expected_since: dict[Stream, float] = {}
+        self._silent: dict[str, float] = {}  # replaced whole by the loop thread, read by /healthz
+        self._alive: set[str] = set()  # the robot's services whose liveliness token is up; Zenoh's thread writes
         self._session: zenoh.Session | None = None
         self._http: uvicorn.Server | None = None
         self._warn = OnceEvery(100)
@@ -204,17 +213,20 @@ class ServiceRunner:
     def _app(self, ctx: ServiceContext) -> FastAPI:
         app = FastAPI(title=f"lfg {self.shell.name}", version="1")
 
-        @app.get("/healthz", responses={503: {"description": "the bus is down: no router reachable"}})
+        @app.get("/healthz", responses={503: {"description": "the bus is down (no router reachable), or an "
+                                                           "input the service needs now has been silent too long"}})
         def healthz() -> JSONResponse:
             connected = self._session is not None and is_connected(self._session)
-            body = {"status": "ok" if connected else "bus_down", "service": self.shell.name,
-                    "robot_id": self.settings.robot_id, "bus_connected": connected,
+            silent = self._silent
+            status = "bus_down" if not connected else "input_silent" if silent else "ok"
+            body = {"status": status, "service": self.shell.name, "robot_id": self.settings.robot_id,
+                    "bus_connected": connected, "silent_inputs_s": silent,
                     "uptime_s": round(time.time() - self.started_s, 3)}
-            return JSONResponse(body, status_code=200 if connected else 503)
+            return JSONResponse(body, status_code=200 if status == "ok" else 503)
 
         @app.get("/state")
         def state() -> dict[str, Any]:
-            return self._state
+            return {**self._state, "services_alive": sorted(self._alive)}
 
         @app.get("/metrics", response_class=PlainTextResponse)  # the OpenAPI says text, as it is
         def metrics() -> Response:
@@ -261,6 +273,8 @@ class ServiceRunner:
         ctx = ServiceContext(self.shell.name, self.settings, self._session, self.metrics, self.inbox)
         token = None
         try:
+            ctx._declared.append(self._session.liveliness().declare_subscriber(
+                liveliness_pattern(self.settings.robot_id), self._on_liveliness, history=True))
             self.shell.setup(ctx)
             # alive means ready: a service whose setup is slow (a model loading) is not counted as up before
             token = self._session.liveliness().declare_token(liveliness_key(self.settings.robot_id, self.shell.name))
@@ -285,6 +299,13 @@ class ServiceRunner:
     def stop(self) -> None:
         self.stop_event.set()
 
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:  # Zenoh's thread: one set operation
+        service = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._alive.add(service)
+        else:
+            self._alive.discard(service)
+
     def _loop(self) -> None:
         next_tick = time.monotonic()
         last_state = 0.0
@@ -303,6 +324,12 @@ class ServiceRunner:
 
     def _refresh_state(self) -> None:
         self._state = self.shell.state()
+        now = time.monotonic()
+        expected = self.shell.expected_inputs()
+        self._expected_since = {s: self._expected_since.get(s, now) for s in expected}
+        self._silent = {stream.path: round(silence, 1) for stream, limit in expected.items()
+                        if (silence := now - max(self._last_input_s.get(stream, 0.0), self._expected_since[stream]))
+                        > limit}
 
     def _guarded(self, what: str, fn: Callable[[], None]) -> None:
         try:
@@ -322,6 +349,7 @@ class ServiceRunner:
             return
         stream = route.stream
         self.metrics.received.labels(stream.path).inc()
+        self._last_input_s[stream] = envelope.received_s
         message = self._decode(envelope, _STREAM_TYPES[stream], stream.path)
         if isinstance(message, str):
             return

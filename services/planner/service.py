@@ -31,6 +31,7 @@ from shared.keys import Stream
 from shared.messages import (
     ActionCommand,
     Clusters,
+    EpisodeResult,
     EpisodeStatus,
     Frontiers,
     GoalSighting,
@@ -105,10 +106,14 @@ class PlannerService(ServiceShell):
                                 (Stream.CLUSTERS, self.on_clusters),
                                 (Stream.FRONTIERS, partial(self._receive, "frontiers")),
                                 (Stream.GOAL_SIGHTING, partial(self._receive, "goal")),
-                                (Stream.SCORES, self.on_scores)):
+                                (Stream.SCORES, self.on_scores), (Stream.RESULT, self.on_result)):
             ctx.subscribe(stream, handler)
 
     # ------------------------------------------------------------------ inputs
+
+    def on_result(self, result: EpisodeResult) -> None:
+        """The sim ended an episode (max steps, aborted): nothing more is expected for it."""
+        self.finished.add(result.episode_id)
 
     def on_task(self, task: Task) -> None:
         self.goals[task.episode_id] = task.goal_category
@@ -180,6 +185,12 @@ class PlannerService(ServiceShell):
     def _take_scores(self, message: Scores) -> None:
         self.scores_received.labels("used").inc()
         self.plan.take(message)
+
+    def expected_inputs(self) -> dict[Stream, float]:
+        """While an episode runs the map comes every step; scores may be awaited as long as the step waits."""
+        if self.plan is None or self.plan.outcome != "running" or self.plan.episode_id in self.finished:
+            return {}
+        return {Stream.MAP_GRID: self.settings.input_silence_s + self.settings.scores_wait_s}
 
     def tick(self, now_s: float) -> None:
         """Decide a step whose inputs did not all arrive in time, with what it has."""

@@ -221,6 +221,10 @@ class SimService(ServiceShell):
         if ep.step >= ep.max_steps:
             self._finish("max_steps")
 
+    def expected_inputs(self) -> dict[Stream, float]:
+        """While an episode runs the planner answers every frame."""
+        return {Stream.ACTION: self.settings.action_timeout_s} if self.episode is not None else {}
+
     def tick(self, now_s: float) -> None:
         ep = self.episode
         if ep is None:
