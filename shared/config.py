@@ -96,6 +96,8 @@ class SimSettings(ServiceSettings):
 
     http_port: int = Field(DEFAULT_PORTS["sim"], ge=0, le=65535)
     gibson_dir: Path = Field(Path("../shared/data/gibson-semmap"), description="folder of <Scene>.npz maps")
+    house_dirs: str = Field(".", description="folders (comma separated) in which a request may name house files; "
+                            "a path elsewhere is refused before it is opened")
     frame_width_px: int = Field(_CAMERA.width_px, ge=16, le=1280)
     frame_height_px: int = Field(_CAMERA.height_px, ge=12, le=960)
     hfov_deg: float = Field(_CAMERA.hfov_deg, gt=10, lt=170)
@@ -112,6 +114,9 @@ class SimSettings(ServiceSettings):
                                           description="generated episodes: shortest start-to-goal geodesic")
     episode_max_geodesic_m: float = Field(EPISODE_GEODESIC_RANGE_M[1], gt=0,
                                           description="generated episodes: longest start-to-goal geodesic")
+
+    def house_folders(self) -> list[Path]:
+        return [Path(p.strip()).resolve() for p in self.house_dirs.split(",") if p.strip()]
 
     def camera(self) -> CameraModel:
         return CameraModel(width_px=self.frame_width_px, height_px=self.frame_height_px, hfov_deg=self.hfov_deg,

@@ -130,6 +130,8 @@ def _stack_env(args: argparse.Namespace) -> dict[str, str]:
         env.update(scores_wait_env(args.scores_wait_s))
     if getattr(args, "rule", None):
         env["LFG_PLANNER_RULE"] = args.rule
+    if getattr(args, "world", None) == "file" and getattr(args, "house", None):  # the sim opens houses only there
+        env["LFG_SIM_HOUSE_DIRS"] = str(Path(args.house).resolve().parent)
     if getattr(args, "frame_size", None):
         width, height = args.frame_size.lower().split("x")
         env["LFG_SIM_FRAME_WIDTH_PX"], env["LFG_SIM_FRAME_HEIGHT_PX"] = width, height

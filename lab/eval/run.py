@@ -75,6 +75,8 @@ def _run_locked(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path
                    **m.env()}
             if houses_dir is not None and jobs[0].world == "gibson":
                 env["LFG_SIM_GIBSON_DIR"] = str(houses_dir.resolve())
+            if houses_dir is not None and jobs[0].world == "file":  # the sim opens house files only there
+                env["LFG_SIM_HOUSE_DIRS"] = str(houses_dir.resolve())
             _run_method(m, pending, env, results, progress, houses_dir, max_steps, episode_timeout_s, out_dir,
                         topology, plot_jobs={j.key for j in jobs[:plot_episodes]})
     finally:

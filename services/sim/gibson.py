@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -24,6 +25,7 @@ from services.sim.world import FLOOR_ID, WALL_ID, World, WorldObject, disc_fits,
 from shared.geometry import ROBOT_RADIUS_M, GridSpec
 
 GIBSON_CELL_CM = 5.0
+MAX_MAP_BYTES = 64_000_000  # SemExp's largest Gibson maps are well under 1 MB compressed
 # Channel order of the `sem_map` files after the floor channel (README of data/gibson-semmap).
 _GIBSON_CATEGORIES = (
     "chair", "couch", "potted plant", "bed", "toilet", "tv", "dining table", "oven", "sink",
@@ -83,6 +85,19 @@ def _support_height_m(component: np.ndarray, furniture_heights: np.ndarray) -> f
     return float(heights.max()) if heights.size else DEFAULT_SUPPORT_HEIGHT_M
 
 
+def _read_map(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of a Gibson map's npz, refused with one clear line when it is too large or not a plain npz."""
+    size = path.stat().st_size
+    if size > MAX_MAP_BYTES:
+        raise GibsonMapError(f"{path}: {size / 1e6:.1f} MB, more than a Gibson map may be "
+                             f"({MAX_MAP_BYTES / 1e6:.0f} MB)")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {name: data[name] for name in data.files}
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:  # object arrays are never unpickled
+        raise GibsonMapError(f"{path}: not a Gibson map npz of plain arrays ({type(exc).__name__})") from None
+
+
 def load_gibson_world(path: str | Path, agent_radius_m: float = ROBOT_RADIUS_M,
                       min_instance_cells: int = 1) -> World:
     """Load a Gibson `sem_map` npz as a World (see module docstring).
@@ -91,11 +106,11 @@ def load_gibson_world(path: str | Path, agent_radius_m: float = ROBOT_RADIUS_M,
     order, gives the ids); where footprints overlap, later channels (the small items) win.
     """
     path = Path(path)
-    with np.load(path, allow_pickle=False) as data:
-        if "sem_map" not in data.files:
-            raise GibsonMapError(f"{path}: no 'sem_map' array (keys: {data.files})")
-        sem_map = np.asarray(data["sem_map"])
-        cell_cm = float(data["cell_cm"]) if "cell_cm" in data.files else GIBSON_CELL_CM
+    data = _read_map(path)
+    if "sem_map" not in data:
+        raise GibsonMapError(f"{path}: no 'sem_map' array (keys: {sorted(data)})")
+    sem_map = np.asarray(data["sem_map"])
+    cell_cm = float(data["cell_cm"]) if "cell_cm" in data else GIBSON_CELL_CM
     expected_channels = 1 + len(_GIBSON_CATEGORIES)
     if sem_map.ndim != 3 or sem_map.shape[0] != expected_channels:
         raise GibsonMapError(f"{path}: sem_map must be [{expected_channels}, H, W], got {sem_map.shape}")
@@ -142,11 +157,11 @@ def load_gibson_world(path: str | Path, agent_radius_m: float = ROBOT_RADIUS_M,
 
 def gibson_map_frame(path: str | Path) -> tuple[tuple[float, float], float]:
     """(origin_cm, cell_cm) of a Gibson map: what Habitat positions need to land on its grid."""
-    with np.load(path, allow_pickle=False) as data:
-        if "origin_cm" not in data.files:
-            raise GibsonMapError(f"{path}: no 'origin_cm', so Habitat episodes cannot be placed on it")
-        origin = np.asarray(data["origin_cm"], dtype=np.float64).reshape(-1)
-        cell_cm = float(data["cell_cm"]) if "cell_cm" in data.files else GIBSON_CELL_CM
+    data = _read_map(Path(path))
+    if "origin_cm" not in data:
+        raise GibsonMapError(f"{path}: no 'origin_cm', so Habitat episodes cannot be placed on it")
+    origin = np.asarray(data["origin_cm"], dtype=np.float64).reshape(-1)
+    cell_cm = float(data["cell_cm"]) if "cell_cm" in data else GIBSON_CELL_CM
     if origin.size != 2:
         raise GibsonMapError(f"{path}: origin_cm must have 2 values, got {origin.size}")
     return (float(origin[0]), float(origin[1])), cell_cm

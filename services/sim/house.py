@@ -31,6 +31,7 @@ from services.sim.polygons import (
 )
 
 HOUSE_FORMAT = "lfg-house/1"
+MAX_FILE_BYTES = 16_000_000  # house and episodes files
 
 
 @dataclass(frozen=True)
@@ -288,10 +289,18 @@ def _compact_json(d: dict) -> str:
 
 
 def _read_json(path: Path, error: type[HouseFormatError]) -> Any:
+    size = Path(path).stat().st_size
+    if size > MAX_FILE_BYTES:  # a house of real-home size is a few hundred kB
+        raise error(f"{path}: {size / 1e6:.1f} MB, more than a house or episodes file may be "
+                    f"({MAX_FILE_BYTES / 1e6:.0f} MB)")
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise error(f"{path}: not valid JSON ({exc})") from exc
+    except UnicodeDecodeError:
+        raise error(f"{path}: not UTF-8 text") from None
+    except RecursionError:
+        raise error(f"{path}: JSON nested too deeply to be a house or episodes file") from None
 
 
 def save_house(house: House, path: str | Path) -> Path:

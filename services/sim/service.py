@@ -16,6 +16,7 @@ import os
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -95,6 +96,7 @@ class SimService(ServiceShell):
     def __init__(self, settings: SimSettings) -> None:
         self.settings = settings
         self.camera = settings.camera()
+        self.house_folders = settings.house_folders()
         self.tick_interval_s = 1.0 / settings.realtime_rate_hz if settings.mode == "realtime" else 0.05
         self.worlds: OrderedDict[tuple, tuple[str, World, list[EpisodeSpec]]] = OrderedDict()
         self.episode: RunningEpisode | None = None
@@ -119,7 +121,17 @@ class SimService(ServiceShell):
 
     # ------------------------------------------------------------------ worlds and episodes
 
+    def _confined(self, house: str | None) -> None:
+        """A bus client may name only house files inside LFG_SIM_HOUSE_DIRS: nothing else is opened, and whether
+        a path outside exists is not told."""
+        path = Path(house or "").resolve()
+        if not any(path.is_relative_to(folder) for folder in self.house_folders):
+            raise EpisodeRequestError(f"house file {house} is outside LFG_SIM_HOUSE_DIRS "
+                                      f"({', '.join(map(str, self.house_folders))})")
+
     def _load_world(self, request: EpisodeRequest) -> tuple[str, World, list[EpisodeSpec]]:
+        if request.world == "file":
+            self._confined(request.house)
         key = (request.world, request.house, request.seed if seeded(request.world) else None)
         if key in self.worlds:
             self.worlds.move_to_end(key)

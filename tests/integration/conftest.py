@@ -16,7 +16,9 @@ def stack(tmp_path_factory) -> Stack:
     # FBE, with the LLM service beside it (random scores, which an FBE planner ignores) so that every
     # service is exercised by the stack tests
     stack = Stack.on_free_ports("it1", env={"LFG_LOG_LEVEL": "INFO", "LFG_SIM_ACTION_TIMEOUT_S": "3",
-                                            "LFG_LLM_VARIANT": "random", "LFG_LLM_CACHE_PATH": ""},
+                                            "LFG_LLM_VARIANT": "random", "LFG_LLM_CACHE_PATH": "",
+                                            # the house files the tests write
+                                            "LFG_SIM_HOUSE_DIRS": str(tmp_path_factory.getbasetemp())},
                                 log_dir=Path(log_dir))
     try:
         stack.ensure(ALL_SERVICES, timeout_s=90)
