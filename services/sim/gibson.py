@@ -12,6 +12,7 @@ renderer draws is unchanged.
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import zipfile
@@ -25,6 +26,7 @@ from services.sim.world import FLOOR_ID, WALL_ID, World, WorldObject, disc_fits,
 from shared.geometry import ROBOT_RADIUS_M, GridSpec
 
 GIBSON_CELL_CM = 5.0
+MAX_EPISODES_BYTES = 64_000_000  # unpacked: a scene's Habitat val episodes are a few MB
 MAX_MAP_BYTES = 64_000_000  # SemExp's largest Gibson maps are well under 1 MB compressed
 # Channel order of the `sem_map` files after the floor channel (README of data/gibson-semmap).
 _GIBSON_CATEGORIES = (
@@ -167,17 +169,42 @@ def gibson_map_frame(path: str | Path) -> tuple[tuple[float, float], float]:
     return (float(origin[0]), float(origin[1])), cell_cm
 
 
+def habitat_episodes_path(map_path: Path) -> Path | None:
+    """The episodes of a Gibson map, where they lie: `<Scene>.episodes.json` beside it, or Habitat's own
+    `<Scene>_episodes.json.gz` beside it or in `content/` beside it, as Habitat's datasets ship them."""
+    scene = map_path.stem
+    for candidate in (map_path.with_name(f"{scene}.episodes.json"), map_path.with_name(f"{scene}_episodes.json.gz"),
+                      map_path.parent / "content" / f"{scene}_episodes.json.gz"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _read_episodes_json(path: Path) -> object:
+    """A JSON file, gzipped or not, no larger than MAX_EPISODES_BYTES once unpacked."""
+    try:
+        opener = gzip.open if path.suffix == ".gz" else open
+        with opener(path, "rb") as f:
+            raw = f.read(MAX_EPISODES_BYTES + 1)
+        if len(raw) > MAX_EPISODES_BYTES:
+            raise GibsonMapError(f"{path}: more than {MAX_EPISODES_BYTES / 1e6:g} MB of episodes")
+        return json.loads(raw)
+    except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise GibsonMapError(f"{path}: not a readable JSON file ({type(exc).__name__}: {exc})"[:300]) from None
+
+
 def load_habitat_episodes(path: str | Path, origin_cm: tuple[float, float], cell_cm: float = GIBSON_CELL_CM
                           ) -> list[EpisodeSpec]:
-    """`<Scene>.episodes.json`: a JSON list of Habitat ObjectNav episodes (episode_id, start_position
-    [x, y, z] in metres, start_rotation [w, x, y, z], object_category), placed on the map's grid."""
+    """Habitat ObjectNav episodes (episode_id, start_position [x, y, z] in metres, start_rotation
+    [w, x, y, z], object_category), placed on the map's grid. The file is a JSON list, or Habitat's
+    `{"episodes": [...]}`, gzipped or not."""
     path = Path(path)
-    try:
-        raw = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise GibsonMapError(f"{path}: not a readable JSON file ({exc})") from None
+    raw = _read_episodes_json(path)
+    if isinstance(raw, dict) and isinstance(raw.get("episodes"), list):
+        raw = raw["episodes"]
     if not isinstance(raw, list):
-        raise GibsonMapError(f"{path}: expected a JSON list of episodes, got {type(raw).__name__}")
+        raise GibsonMapError(f"{path}: expected a list of episodes or {{\"episodes\": [...]}}, got "
+                             f"{type(raw).__name__}")
     episodes = []
     for i, item in enumerate(raw):
         try:

@@ -179,3 +179,40 @@ def test_habitat_episodes_beside_a_map_are_placed_on_its_grid(tmp_path):
     (tmp_path / "Synthville.episodes.json").write_text(json.dumps([{**episode, "object_category": "clock"}]))
     with pytest.raises(WorldRequestError, match="episode 0: .*not an ObjectNav goal"):
         load_world("gibson", "Synthville", 0, tmp_path)
+
+
+@pytest.mark.parametrize("where", ["beside", "content"])
+def test_habitats_own_gzipped_episode_files_are_read_as_they_come(tmp_path, where):
+    """Habitat ships `content/<Scene>_episodes.json.gz` holding {"episodes": [...], ...}: no conversion."""
+    import gzip
+    import json
+
+    from services.sim.worlds import load_world
+
+    write_sem_map(tmp_path / "Synthville.npz", synthetic_sem_map(), origin_cm=(-100.0, -200.0))
+    episodes = [{"episode_id": str(i), "start_position": [0.5, 0.1, 1.0], "object_category": "bed",
+                 "start_rotation": list(heading_quaternion(math.radians(30.0 * i))), "scene_id": "gibson/Synthville.glb"}
+                for i in range(3)]
+    folder = tmp_path / "content" if where == "content" else tmp_path
+    folder.mkdir(exist_ok=True)
+    with gzip.open(folder / "Synthville_episodes.json.gz", "wt") as f:
+        json.dump({"episodes": episodes, "goals_by_category": {}}, f)
+    _, _, from_habitat = load_world("gibson", "Synthville", 0, tmp_path)
+    (folder / "Synthville_episodes.json.gz").unlink()
+    (tmp_path / "Synthville.episodes.json").write_text(json.dumps(episodes))
+    _, _, from_list = load_world("gibson", "Synthville", 0, tmp_path)
+    assert [e.episode_id for e in from_habitat] == ["0", "1", "2"] and from_habitat == from_list
+
+
+def test_a_gzip_bomb_of_episodes_is_refused(tmp_path, monkeypatch):
+    import gzip
+
+    import services.sim.gibson as gibson
+    from services.sim.worlds import WorldRequestError, load_world
+
+    monkeypatch.setattr(gibson, "MAX_EPISODES_BYTES", 1000)
+    write_sem_map(tmp_path / "Synthville.npz", synthetic_sem_map())
+    with gzip.open(tmp_path / "Synthville_episodes.json.gz", "wb") as f:
+        f.write(b" " * 100_000)
+    with pytest.raises(WorldRequestError, match="more than 0.001 MB of episodes"):
+        load_world("gibson", "Synthville", 0, tmp_path)

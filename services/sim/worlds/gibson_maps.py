@@ -1,5 +1,6 @@
-"""The Gibson semantic maps (services/sim/gibson.py): `DIR/<Scene>.npz`, with Habitat episodes in
-`DIR/<Scene>.episodes.json` where such a file lies beside the map."""
+"""The Gibson semantic maps (services/sim/gibson.py): `DIR/<Scene>.npz`, with Habitat episodes where a file
+of them lies beside the map (`<Scene>.episodes.json`, or Habitat's `<Scene>_episodes.json.gz`, also in
+`DIR/content/`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 from services.sim.gibson import (
     GibsonMapError,
     gibson_map_frame,
+    habitat_episodes_path,
     load_gibson_world,
     load_habitat_episodes,
 )
@@ -20,9 +22,9 @@ def load(house: str | None, seed: int, data_dir: Path) -> LoadedWorld:
     path = data_dir / f"{house}.npz"
     if not path.is_file():
         raise WorldRequestError(f"no Gibson map {path} (set LFG_SIM_GIBSON_DIR)")
-    episodes_file = path.with_name(f"{house}.episodes.json")
+    episodes_file = habitat_episodes_path(path)
     try:
-        episodes = load_habitat_episodes(episodes_file, *gibson_map_frame(path)) if episodes_file.is_file() else []
+        episodes = load_habitat_episodes(episodes_file, *gibson_map_frame(path)) if episodes_file else []
         return LoadedWorld(house, load_gibson_world(path), episodes)
     except GibsonMapError as exc:
         raise WorldRequestError(str(exc)) from None
