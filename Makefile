@@ -48,13 +48,15 @@ EPISODES ?= 100
 # hybrid never waits for it, so it costs what embedding does. @2m and @6m: the cluster-threshold sweep.
 EVAL_METHODS ?= fbe,oracle,random,embedding,hybrid,oracle@2m,oracle@6m,random@2m,random@6m,greedy-random
 LLM_WAIT_S ?= 300
+# the Gibson maps: lfg gibson import SemExp's <split>_info.pbz2 --out data/gibson-semmap (docs/simulator.md)
+GIBSON_DIR ?= data/gibson-semmap
 
 eval: $(STAMP)
 	$(PY) -m lab.cli eval --methods $(EVAL_METHODS) --world procedural --episodes $(EPISODES) \
 		--out runs/eval/procedural --topology inproc --scores-wait-s $(LLM_WAIT_S)
 
 eval-gibson: $(STAMP)
-	$(PY) -m lab.cli eval --methods $(EVAL_METHODS) --world gibson --houses ../shared/data/gibson-semmap \
+	$(PY) -m lab.cli eval --methods $(EVAL_METHODS) --world gibson --houses $(GIBSON_DIR) \
 		--episodes $(EPISODES) --out runs/eval/gibson --topology inproc --scores-wait-s $(LLM_WAIT_S)
 
 # The LLM rows: lfg and its ablations with the embedded SmolLM2, on generated houses and Gibson, in folders of
@@ -72,7 +74,7 @@ eval-llm: $(STAMP)
 	$(LLM_ENV) $(PY) -m lab.cli eval --methods $(LLM_EVAL_METHODS) --world procedural \
 		--episodes $(LLM_EPISODES) --out runs/eval/procedural-llm --topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
 	$(LLM_ENV) $(PY) -m lab.cli eval --methods $(LLM_EVAL_METHODS) --world gibson \
-		--houses ../shared/data/gibson-semmap --episodes $(LLM_EPISODES) --out runs/eval/gibson-llm \
+		--houses $(GIBSON_DIR) --episodes $(LLM_EPISODES) --out runs/eval/gibson-llm \
 		--topology inproc --scores-wait-s $(LLM_WAIT_S) --turn $(LLM_TURN)
 
 # A change that must not alter what the robot does (a refactor) is checked against the record: FBE, the oracle
@@ -84,7 +86,7 @@ eval-check: $(STAMP)
 	rm -rf runs/eval-check
 	$(PY) -m lab.cli eval --methods $(CHECK_METHODS) --world procedural --episodes $(CHECK_EPISODES) \
 		--out runs/eval-check/procedural --topology inproc --scores-wait-s $(LLM_WAIT_S)
-	$(PY) -m lab.cli eval --methods $(CHECK_METHODS) --world gibson --houses ../shared/data/gibson-semmap \
+	$(PY) -m lab.cli eval --methods $(CHECK_METHODS) --world gibson --houses $(GIBSON_DIR) \
 		--episodes $(CHECK_EPISODES) --out runs/eval-check/gibson --topology inproc --scores-wait-s $(LLM_WAIT_S)
 	$(PY) -m lab.cli eval-compare runs/eval/procedural runs/eval-check/procedural --methods $(CHECK_METHODS)
 	$(PY) -m lab.cli eval-compare runs/eval/gibson runs/eval-check/gibson --methods $(CHECK_METHODS)
@@ -109,7 +111,7 @@ eval-random-seeds: $(STAMP)
 	for s in $(RANDOM_SEEDS); do \
 		LFG_LLM_SEED=$$s $(PY) -m lab.cli eval --methods random --world procedural --episodes $(EPISODES) \
 			--out runs/eval/random-seeds/procedural-s$$s --topology inproc --scores-wait-s $(LLM_WAIT_S) || exit 1; \
-		LFG_LLM_SEED=$$s $(PY) -m lab.cli eval --methods random --world gibson --houses ../shared/data/gibson-semmap \
+		LFG_LLM_SEED=$$s $(PY) -m lab.cli eval --methods random --world gibson --houses $(GIBSON_DIR) \
 			--episodes $(EPISODES) --out runs/eval/random-seeds/gibson-s$$s --topology inproc \
 			--scores-wait-s $(LLM_WAIT_S) || exit 1; done
 	$(MAKE) eval-random-seeds-report

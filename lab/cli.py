@@ -9,13 +9,14 @@ import argparse
 import os
 import sys
 
-from lab.commands import benchmarks, episodes, evals, reports
+from lab.commands import benchmarks, episodes, evals, gibson, reports
 from shared.logs import configure_logging
 
 # the subcommands in the order `lfg --help` lists them
 SUBCOMMANDS = (
     episodes.add_router,
     episodes.add_house,
+    gibson.add_gibson,
     episodes.add_episode,
     episodes.add_up,
     benchmarks.add_bench,

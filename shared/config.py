@@ -95,7 +95,7 @@ class SimSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="LFG_SIM_", extra="ignore", frozen=True)
 
     http_port: int = Field(DEFAULT_PORTS["sim"], ge=0, le=65535)
-    gibson_dir: Path = Field(Path("../shared/data/gibson-semmap"), description="folder of <Scene>.npz maps")
+    gibson_dir: Path = Field(Path("data/gibson-semmap"), description="folder of <Scene>.npz maps")
     house_dirs: str = Field(".", description="folders (comma separated) in which a request may name house files; "
                             "a path elsewhere is refused before it is opened")
     frame_width_px: int = Field(_CAMERA.width_px, ge=16, le=1280)

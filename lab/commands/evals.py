@@ -88,7 +88,7 @@ def _houses_dir(args: argparse.Namespace) -> Path | None:
     """--houses, or for Gibson the sim's map folder."""
     if args.houses:
         return Path(args.houses)
-    return Path(os.environ.get("LFG_SIM_GIBSON_DIR", "../shared/data/gibson-semmap")) if args.world == "gibson" \
+    return Path(os.environ.get("LFG_SIM_GIBSON_DIR", "data/gibson-semmap")) if args.world == "gibson" \
         else None
 
 
