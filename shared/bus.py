@@ -63,9 +63,10 @@ def open_session(endpoints: list[str], timeout_s: float = 60.0, extra_file: Path
             time.sleep(min(0.5, max(0.0, deadline - time.monotonic())))
 
 
-def open_router(listen: list[str]) -> zenoh.Session:
-    """A Python session in router mode is a real Zenoh router (docs/architecture.md, "The bus")."""
-    return zenoh.open(zenoh_config("router", listen=listen))
+def open_router(listen: list[str], connect: list[str] | None = None) -> zenoh.Session:
+    """A Python session in router mode is a real Zenoh router (docs/architecture.md, "The bus"); `connect` links
+    it to other routers, which it keeps trying to reach."""
+    return zenoh.open(zenoh_config("router", listen=listen, connect=connect or None))
 
 
 def is_connected(session: zenoh.Session) -> bool:

@@ -87,6 +87,7 @@ class RouterSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="LFG_ROUTER_", extra="ignore", frozen=True)
 
     listen: str = Field(DEFAULT_ROUTER_ENDPOINT, description="endpoint(s) the router listens on, comma separated")
+    connect: str = Field("", description="other routers to link to, comma separated (the laptop's to the robot's)")
 
 
 class SimSettings(ServiceSettings):

@@ -191,7 +191,8 @@ def test_habitats_own_gzipped_episode_files_are_read_as_they_come(tmp_path, wher
 
     write_sem_map(tmp_path / "Synthville.npz", synthetic_sem_map(), origin_cm=(-100.0, -200.0))
     episodes = [{"episode_id": str(i), "start_position": [0.5, 0.1, 1.0], "object_category": "bed",
-                 "start_rotation": list(heading_quaternion(math.radians(30.0 * i))), "scene_id": "gibson/Synthville.glb"}
+                 "start_rotation": list(heading_quaternion(math.radians(30.0 * i))),
+                 "scene_id": "gibson/Synthville.glb"}
                 for i in range(3)]
     folder = tmp_path / "content" if where == "content" else tmp_path
     folder.mkdir(exist_ok=True)
