@@ -75,6 +75,9 @@ class MappingService(ServiceShell):
     def __init__(self, settings: MappingSettings) -> None:
         self.settings = settings
         self.map: EpisodeMap | None = None
+        # the messages of the last mapped frame, sent again when the sim sends that frame again (lockstep: an
+        # answer to them was lost, e.g. the planner restarted), so the step need not be mapped twice
+        self.last_step: tuple[str, int, list[tuple[Stream, type, dict[str, Any]]]] | None = None
         self.goals: dict[str, str] = {}
         self.finished: set[str] = set()
         self.frames: dict[int, _PendingFrame] = {}
@@ -92,6 +95,8 @@ class MappingService(ServiceShell):
         self.missing_detections = Counter("lfg_mapping_frames_without_detections_total",
                                           "Frames mapped without their detections (timeout)", registry=ctx.registry)
         self.stale = Counter("lfg_mapping_stale_inputs_total", "Inputs of a finished episode", registry=ctx.registry)
+        self.resent = Counter("lfg_mapping_resent_steps_total", "Frames the sim sent again, answered with the "
+                              "messages already made for them", registry=ctx.registry)
         self.early = Counter("lfg_mapping_early_detections_total",
                              "Detections that came before the first frame of their episode", registry=ctx.registry)
         ctx.subscribe(Stream.TASK, self.on_task)
@@ -123,6 +128,11 @@ class MappingService(ServiceShell):
 
     def on_frame(self, frame: Frame) -> None:
         if self._current(frame.episode_id, frame.pose.to_pose()) is None:
+            return
+        if self.last_step is not None and self.last_step[:2] == (frame.episode_id, frame.frame_id):
+            self.resent.inc()
+            for stream, message_type, fields in self.last_step[2]:
+                self.ctx.publish(stream, message_type, **fields)
             return
         self.frames[frame.frame_id] = _PendingFrame(frame, time.monotonic())
         self._process_ready()
@@ -198,7 +208,13 @@ class MappingService(ServiceShell):
     def _publish(self, frame: Frame, pose: Pose2D, frontiers: list, clusters: list, instances: list, *,
                  without_detections: bool = False) -> None:
         m = self.map
-        publish = self.ctx.publish
+        sent: list[tuple[Stream, type, dict[str, Any]]] = []
+        self.last_step = (m.episode_id, frame.frame_id, sent)
+
+        def publish(stream: Stream, message_type: type, **fields: Any) -> None:
+            sent.append((stream, message_type, fields))
+            self.ctx.publish(stream, message_type, **fields)
+
         common = {"episode_id": m.episode_id, "frame_id": frame.frame_id}
         goal_points = []
         if m.goal:

@@ -1,5 +1,7 @@
 """A service killed and started again mid-episode: the episode still ends in success (issue: a restarted
-mapping never learned the goal, as the task is published once; the task stream is now latched)."""
+mapping never learned the goal, as the task is published once; the task stream is now latched). A planner
+restarted just after mapping had published a step never got that step again, and lockstep stalled until the
+sim gave up; mapping now answers a frame the sim sends again with the messages it made for it."""
 
 from __future__ import annotations
 
@@ -30,11 +32,15 @@ def _wait_for_step(stack: Stack, step: int, timeout_s: float = 60) -> None:
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("victim", ["mapping", "perception"])
+@pytest.mark.parametrize("victim", ["mapping", "perception", "planner", "llm"])
 def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_path, victim):
-    with Stack.on_free_ports(f"restart-{victim}", log_dir=tmp_path, env={"LFG_SIM_ACTION_TIMEOUT_S": "2",
-                                                                         "LFG_SIM_MAX_RESENDS": "30"}) as stack:
-        stack.ensure(ROBOT_SERVICES, timeout_s=90)
+    env = {"LFG_SIM_ACTION_TIMEOUT_S": "2", "LFG_SIM_MAX_RESENDS": "30"}
+    services = ROBOT_SERVICES
+    if victim == "llm":  # LFG with the embedding scorer in the llm service; while it is down the planner is FBE
+        env |= {"LFG_PLANNER_POLICY": "lfg", "LFG_LLM_VARIANT": "embedding", "LFG_LLM_CACHE_PATH": ""}
+        services = (*ROBOT_SERVICES, "llm")
+    with Stack.on_free_ports(f"restart-{victim}", log_dir=tmp_path, env=env) as stack:
+        stack.ensure(services, timeout_s=90)
         session = open_session([stack.router_endpoint], timeout_s=10)
         outcome: dict = {}
         runner = threading.Thread(target=lambda: outcome.update(zip(("started", "result", "status"), run_episode(
