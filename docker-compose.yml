@@ -59,7 +59,9 @@ services:
       LFG_SIM_HTTP_PORT: "8101"
       LFG_SIM_MODE: ${LFG_SIM_MODE:-lockstep}
       LFG_SIM_GIBSON_DIR: /data/gibson-semmap
-    volumes: ["${LFG_GIBSON_DIR:-./data/gibson-semmap}:/data/gibson-semmap:ro"]
+      # a sim that restarts goes on with its episode
+      LFG_SIM_STATE_PATH: /state/sim-episode.json
+    volumes: ["${LFG_GIBSON_DIR:-./data/gibson-semmap}:/data/gibson-semmap:ro", "sim-state:/state"]
     ports: ["8101:8101"]
 
   perception: &perception
@@ -139,6 +141,7 @@ services:
 
 volumes:
   llm-cache: {}
+  sim-state: {}
 
 # made by deploy/make-secrets.sh, never committed (deploy/secrets/ is ignored)
 secrets:

@@ -97,6 +97,8 @@ class SimSettings(ServiceSettings):
 
     http_port: int = Field(DEFAULT_PORTS["sim"], ge=0, le=65535)
     gibson_dir: Path = Field(Path("data/gibson-semmap"), description="folder of <Scene>.npz maps")
+    state_path: Path | None = Field(None, description="a file the running episode is kept in, so a sim started "
+                                    "again goes on with it (empty: off)")
     house_dirs: str = Field(".", description="folders (comma separated) in which a request may name house files; "
                             "a path elsewhere is refused before it is opened")
     frame_width_px: int = Field(_CAMERA.width_px, ge=16, le=1280)
@@ -115,6 +117,11 @@ class SimSettings(ServiceSettings):
                                           description="generated episodes: shortest start-to-goal geodesic")
     episode_max_geodesic_m: float = Field(EPISODE_GEODESIC_RANGE_M[1], gt=0,
                                           description="generated episodes: longest start-to-goal geodesic")
+
+    @field_validator("state_path", mode="before")
+    @classmethod
+    def _no_state_file(cls, value: object) -> object:
+        return None if value == "" else value
 
     def house_folders(self) -> list[Path]:
         return [Path(p.strip()).resolve() for p in self.house_dirs.split(",") if p.strip()]

@@ -10,6 +10,7 @@ objects are; it publishes the verdict (success, SPL, ...) when the episode ends.
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import math
 import os
@@ -88,6 +89,7 @@ class RunningEpisode:
     frame_sent_s: float = 0.0
     resends: int = 0
     pending_action: ActionCommand | None = None
+    request: EpisodeRequest | None = None  # what started it: a restarted sim rebuilds the episode from it
 
 
 class SimService(ServiceShell):
@@ -118,6 +120,8 @@ class SimService(ServiceShell):
         router.add_api_route("/episode", self.episode_summary, methods=["GET"])
         router.add_api_route("/results", lambda: self.results[-100:], methods=["GET"])
         ctx.add_routes(router)
+        self.resumed = Counter("lfg_sim_episodes_resumed_total", "Episodes taken up again after a restart", registry=r)
+        self._resume()
 
     # ------------------------------------------------------------------ worlds and episodes
 
@@ -146,6 +150,18 @@ class SimService(ServiceShell):
         return loaded
 
     def on_episode_request(self, request: EpisodeRequest) -> EpisodeStarted:
+        house_name, world, spec, base_id = self._episode_of(request)
+        if self.episode is not None:
+            self._finish("aborted")
+        # a run token keeps episode ids unique on the bus when the same episode is run twice
+        self._begin(request, house_name, world, spec, f"{base_id}~{os.urandom(3).hex()}")
+        self._send_frame()
+        ep = self.episode
+        return EpisodeStarted(robot_id=self.ctx.robot_id, seq=0, stamp_s=time.time(), episode_id=ep.episode_id,
+                              house=house_name, goal_category=spec.object_category,
+                              geodesic_start_m=ep.geodesic_start_m)
+
+    def _episode_of(self, request: EpisodeRequest) -> tuple[str, World, EpisodeSpec, str]:
         try:
             house_name, world, episodes = self._load_world(request)
             base_id = f"{house_name}-s{request.seed}-e{request.episode_index}"
@@ -164,24 +180,59 @@ class SimService(ServiceShell):
             raise
         except (ValueError, OSError) as exc:
             raise EpisodeRequestError(str(exc)) from exc
-        if self.episode is not None:
-            self._finish("aborted")
+        return house_name, world, spec, base_id
+
+    def _begin(self, request: EpisodeRequest, house_name: str, world: World, spec: EpisodeSpec,
+               episode_id: str) -> None:
         truth = EpisodeTruth.build(world, spec.object_category, camera=self.camera)
         pose = Pose2D(spec.start[0], spec.start[1], spec.heading_rad)
-        # a run token keeps episode ids unique on the bus when the same episode is run twice
-        episode_id = f"{base_id}~{os.urandom(3).hex()}"
         self.episode = RunningEpisode(episode_id=episode_id, house=house_name, spec=spec, world=world,
                                       renderer=Renderer(world, self.camera), truth=truth,
                                       max_steps=request.max_steps, pose=pose,
-                                      geodesic_start_m=truth.geodesic_to_goal(pose))
+                                      geodesic_start_m=truth.geodesic_to_goal(pose), request=request)
         log.info("episode start", extra={"episode_id": episode_id, "goal": spec.object_category,
                                          "geodesic_start_m": round(self.episode.geodesic_start_m, 3)})
         self.ctx.publish(Stream.TASK, Task, episode_id=episode_id, goal_category=spec.object_category,
                          max_steps=request.max_steps)
+
+    # ------------------------------------------------------------------ surviving a restart
+
+    def _save(self) -> None:
+        """The running episode's state, written whole (a crash leaves the old file or the new, never half)."""
+        ep, path = self.episode, self.settings.state_path
+        if path is None or ep is None:
+            return
+        state = {"request": ep.request.model_dump(mode="json"), "episode_id": ep.episode_id,
+                 "pose": [ep.pose.x_m, ep.pose.y_m, ep.pose.yaw_rad], "frame_id": ep.frame_id, "step": ep.step,
+                 "path_length_m": ep.path_length_m, "collisions": ep.collisions,
+                 "geodesic_start_m": ep.geodesic_start_m}
+        partial = path.with_name(path.name + ".partial")
+        partial.write_text(json.dumps(state))
+        os.replace(partial, path)
+
+    def _resume(self) -> None:
+        """At start: go on with the episode a sim before this one left running (LFG_SIM_STATE_PATH)."""
+        path = self.settings.state_path
+        if path is None or not path.is_file():
+            return
+        try:
+            saved = json.loads(path.read_text())
+            request = EpisodeRequest.model_validate(saved["request"])
+            house_name, world, spec, _ = self._episode_of(request)
+            self._begin(request, house_name, world, spec, str(saved["episode_id"]))
+            ep = self.episode
+            ep.pose = Pose2D(*map(float, saved["pose"]))
+            ep.step, ep.collisions = int(saved["step"]), int(saved["collisions"])
+            ep.path_length_m, ep.geodesic_start_m = float(saved["path_length_m"]), float(saved["geodesic_start_m"])
+            ep.frame_id = int(saved["frame_id"]) + 1  # a new frame: the one before may have been answered already
+        except (OSError, ValueError, KeyError, TypeError, EpisodeRequestError) as exc:
+            log.warning("saved episode not resumed", extra={"path": str(path), "detail": str(exc)[:300]})
+            self.episode = None
+            path.unlink(missing_ok=True)
+            return
+        self.resumed.inc()
+        log.info("episode resumed", extra={"episode_id": ep.episode_id, "step": ep.step})
         self._send_frame()
-        return EpisodeStarted(robot_id=self.ctx.robot_id, seq=0, stamp_s=time.time(), episode_id=episode_id,
-                              house=house_name, goal_category=spec.object_category,
-                              geodesic_start_m=self.episode.geodesic_start_m)
 
     # ------------------------------------------------------------------ stepping
 
@@ -199,6 +250,7 @@ class SimService(ServiceShell):
                          depth=frame.depth, semantic=frame.semantic, instance_labels=labels)
         ep.frame_sent_s = time.monotonic()
         self.frames_sent += 1
+        self._save()
 
     def on_action(self, command: ActionCommand) -> None:
         ep = self.episode
@@ -260,6 +312,8 @@ class SimService(ServiceShell):
     def _finish(self, end_reason: str) -> None:
         ep = self.episode
         self.episode = None
+        if self.settings.state_path is not None:
+            self.settings.state_path.unlink(missing_ok=True)
         success = end_reason == "stop" and ep.truth.is_success(ep.pose)
         dtg = ep.truth.geodesic_to_goal(ep.pose)
         dtg = dtg if math.isfinite(dtg) else ep.geodesic_start_m

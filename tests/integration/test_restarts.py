@@ -1,7 +1,8 @@
 """A service killed and started again mid-episode: the episode still ends in success (issue: a restarted
 mapping never learned the goal, as the task is published once; the task stream is now latched). A planner
 restarted just after mapping had published a step never got that step again, and lockstep stalled until the
-sim gave up; mapping now answers a frame the sim sends again with the messages it made for it."""
+sim gave up; mapping now answers a frame the sim sends again with the messages it made for it. A sim started
+again takes its episode up from LFG_SIM_STATE_PATH."""
 
 from __future__ import annotations
 
@@ -32,9 +33,10 @@ def _wait_for_step(stack: Stack, step: int, timeout_s: float = 60) -> None:
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("victim", ["mapping", "perception", "planner", "llm"])
+@pytest.mark.parametrize("victim", ["mapping", "perception", "planner", "llm", "sim"])
 def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_path, victim):
-    env = {"LFG_SIM_ACTION_TIMEOUT_S": "2", "LFG_SIM_MAX_RESENDS": "30"}
+    env = {"LFG_SIM_ACTION_TIMEOUT_S": "2", "LFG_SIM_MAX_RESENDS": "30",
+           "LFG_SIM_STATE_PATH": str(tmp_path / "sim-episode.json")}  # a sim started again goes on with its episode
     services = ROBOT_SERVICES
     if victim == "llm":  # LFG with the embedding scorer in the llm service; while it is down the planner is FBE
         env |= {"LFG_PLANNER_POLICY": "lfg", "LFG_LLM_VARIANT": "embedding", "LFG_LLM_CACHE_PATH": ""}
@@ -47,10 +49,10 @@ def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_pa
             session, stack.robot_id, timeout_s=240, world="procedural", seed=SEED, max_steps=MAX_STEPS))))
         runner.start()
         _wait_for_step(stack, 10)
+        killed_at = state(stack, "sim")["episode"].get("step")
         process = stack.processes.pop(victim)
         process.kill()
         process.wait(timeout=10)
-        killed_at = state(stack, "sim")["episode"].get("step")
         restarted = time.monotonic()
         stack.start_service(victim)
         stack.wait_alive(session, (victim,), timeout_s=60)
