@@ -107,6 +107,7 @@ services:
       LFG_LLM_BASE_URL: ${LFG_LLM_BASE_URL:-}
       LFG_LLM_MODEL: ${LFG_LLM_MODEL:-}
       LFG_LLM_API_KEY: ${LFG_LLM_API_KEY:-}
+      LFG_LLM_ROBOTS: ${LFG_LLM_ROBOTS:-}
       LFG_LLM_CACHE_PATH: /cache/llm-cache.sqlite
     volumes: ["llm-cache:/cache"]
     ports: ["8104:8104"]

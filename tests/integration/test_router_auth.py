@@ -16,7 +16,7 @@ import zenoh
 
 from lab.episode_client import run_episode
 from lab.stack import ROBOT_SERVICES, Stack, free_port
-from shared.bus import zenoh_config
+from shared.bus import BusUnavailable, open_session, zenoh_config
 
 pytestmark = pytest.mark.integration
 
@@ -133,3 +133,9 @@ def test_a_whole_episode_runs_under_the_robot_routers_acl_with_each_service_its_
             _, result, _ = run_episode(session, "acl1", timeout_s=240, world="procedural", seed=3, max_steps=80)
     print(f"\nepisode under the ACL: {result.end_reason} after {result.steps} steps")
     assert result.steps > 1 and result.end_reason != "aborted"
+
+
+def test_a_refused_login_is_named_as_one_in_the_services_error(router):
+    """Issue: a service whose login the router refused said only "no Zenoh router"."""
+    with pytest.raises(BusUnavailable, match=r"as user 'planner' .*refused the login"):
+        open_session([router.tcp], timeout_s=1.5, credentials=("planner", "wrong"))
