@@ -145,6 +145,10 @@ class ServiceContext:
         """Run `fn` on the service's loop thread: how a worker thread hands results back (thread-safe)."""
         self._inbox.put_blocking(Envelope("call", "", b"", route=_Route(None, fn), received_s=time.monotonic()))
 
+    def keep(self, entity: Any) -> None:
+        """A Zenoh entity (subscriber, queryable) undeclared when the service closes."""
+        self._declared.append(entity)
+
     def add_routes(self, router: APIRouter) -> None:
         self.routers.append(router)
 
@@ -203,7 +207,8 @@ class ServiceRunner:
         self._last_input_s: dict[Stream, float] = {}  # loop thread only
         self._expected_since: dict[Stream, float] = {}
         self._silent: dict[str, float] = {}  # replaced whole by the loop thread, read by /healthz
-        self._alive: set[str] = set()  # the robot's services whose liveliness token is up; Zenoh's thread writes
+        # the robot's services whose liveliness token is up: Zenoh's thread replaces it whole, /state reads it
+        self._alive: frozenset[str] = frozenset()
         self._session: zenoh.Session | None = None
         self._http: uvicorn.Server | None = None
         self._warn = OnceEvery(100)
@@ -273,7 +278,7 @@ class ServiceRunner:
         ctx = ServiceContext(self.shell.name, self.settings, self._session, self.metrics, self.inbox)
         token = None
         try:
-            ctx._declared.append(self._session.liveliness().declare_subscriber(
+            ctx.keep(self._session.liveliness().declare_subscriber(
                 liveliness_pattern(self.settings.robot_id), self._on_liveliness, history=True))
             self.shell.setup(ctx)
             # alive means ready: a service whose setup is slow (a model loading) is not counted as up before
@@ -299,12 +304,9 @@ class ServiceRunner:
     def stop(self) -> None:
         self.stop_event.set()
 
-    def _on_liveliness(self, sample: zenoh.Sample) -> None:  # Zenoh's thread: one set operation
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:  # Zenoh's thread
         service = str(sample.key_expr).rsplit("/", 1)[-1]
-        if sample.kind == zenoh.SampleKind.PUT:
-            self._alive.add(service)
-        else:
-            self._alive.discard(service)
+        self._alive = self._alive | {service} if sample.kind == zenoh.SampleKind.PUT else self._alive - {service}
 
     def _loop(self) -> None:
         next_tick = time.monotonic()

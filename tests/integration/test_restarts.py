@@ -68,3 +68,13 @@ def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_pa
     print(f"\n{victim} killed at step {killed_at}, alive again {back_s:.1f} s later; episode: {result.end_reason}, "
           f"success {result.success}, {result.steps} steps")
     assert result.success, result
+
+
+def test_a_sim_whose_saved_episode_is_unreadable_starts_without_it(tmp_path):
+    saved = tmp_path / "sim-episode.json"
+    saved.write_text('{"request": {"world": "moon"}, "episode_id": ')
+    with Stack.on_free_ports("restart-bad", log_dir=tmp_path, env={"LFG_SIM_STATE_PATH": str(saved)}) as stack:
+        stack.ensure(("sim",), timeout_s=60)
+        assert state(stack, "sim")["episode"] == {"running": False}
+    assert not saved.exists()
+    assert "saved episode not resumed" in (tmp_path / "sim.log").read_text()
