@@ -134,7 +134,8 @@ class MappingService(ServiceShell):
             for stream, message_type, fields in self.last_step[2]:
                 self.ctx.publish(stream, message_type, **fields)
             return
-        self.frames[frame.frame_id] = _PendingFrame(frame, time.monotonic())
+        # a frame sent again while it waits for its detections keeps its first arrival: the wait stays bounded
+        self.frames.setdefault(frame.frame_id, _PendingFrame(frame, time.monotonic()))
         self._process_ready()
 
     def on_detections(self, detections: Detections) -> None:
