@@ -80,6 +80,9 @@ services:
     environment: &mapping-env
       <<: *env
       LFG_MAPPING_HTTP_PORT: "8103"
+      # a mapping that restarts goes on with its map
+      LFG_MAPPING_STATE_PATH: /state/mapping-episode.npz
+    volumes: ["mapping-state:/state"]
     ports: ["8103:8103"]
 
   planner: &planner
@@ -143,6 +146,7 @@ services:
 volumes:
   llm-cache: {}
   sim-state: {}
+  mapping-state: {}
 
 # made by deploy/make-secrets.sh, never committed (deploy/secrets/ is ignored)
 secrets:

@@ -20,6 +20,7 @@ from .grid import MappingInputError
 DEFAULT_MERGE_RADIUS_M = 0.6
 NO_LABEL = -1
 _INITIAL_CAPACITY = 16
+_SAVED_COLUMNS = ("ids", "x_m", "y_m", "sightings", "last_seen_step", "max_confidence")
 
 
 class InvalidDetectionError(MappingInputError):
@@ -167,6 +168,33 @@ class InstanceMap:
 
     def __len__(self) -> int:
         return sum(store.count for store in self._by_label.values())
+
+    def to_columns(self) -> dict[str, np.ndarray]:
+        """Every instance as plain arrays (no objects), in id order: what a saved map holds."""
+        every = self.instances()
+        return {"labels": np.array([i.label for i in every], dtype=np.str_),
+                "ids": np.array([i.id for i in every], dtype=np.int64),
+                "x_m": np.array([i.x_m for i in every], dtype=float),
+                "y_m": np.array([i.y_m for i in every], dtype=float),
+                "sightings": np.array([i.sightings for i in every], dtype=np.int64),
+                "last_seen_step": np.array([i.last_seen_step for i in every], dtype=np.int64),
+                "max_confidence": np.array([i.max_confidence for i in every], dtype=float),
+                "next_id": np.array([self._next_id], dtype=np.int64)}
+
+    @classmethod
+    def from_columns(cls, columns: dict[str, np.ndarray], merge_radius_m: float) -> "InstanceMap":
+        """The map ``to_columns`` wrote; raises MappingInputError when the columns do not fit together."""
+        restored = cls(merge_radius_m)
+        n = len(columns["labels"])
+        if any(np.shape(columns[name]) != (n,) for name in _SAVED_COLUMNS):
+            raise MappingInputError("saved instance columns differ in length")
+        for k in np.argsort(columns["ids"], kind="stable"):  # per label in id order, as update appends them
+            store = restored._by_label.setdefault(str(columns["labels"][k]), _LabelInstances())
+            store.append(int(columns["ids"][k]), float(columns["x_m"][k]), float(columns["y_m"][k]),
+                         float(columns["max_confidence"][k]), int(columns["last_seen_step"][k]))
+            store.sightings[store.count - 1] = int(columns["sightings"][k])
+        restored._next_id = max(int(columns["next_id"][0]), int(columns["ids"].max(initial=0)) + 1)
+        return restored
 
 
 class SemanticGrid:

@@ -19,6 +19,7 @@ import numpy as np
 from prometheus_client import Counter, Histogram
 
 from services.mapping.clusters import cluster_instances
+from services.mapping.episode_map import EpisodeMap, SavedMapError, load_map, save_map
 from services.mapping.frontiers import extract_frontiers
 from services.mapping.grid import OccupancyGrid, grid_spec_around
 from services.mapping.instances import InstanceMap
@@ -56,19 +57,6 @@ class _PendingFrame:
     arrived_s: float
 
 
-@dataclass
-class EpisodeMap:
-    """Everything mapped in one episode."""
-
-    episode_id: str
-    grid: OccupancyGrid
-    instances: InstanceMap
-    known_box: tuple[int, int, int, int]  # row0, row1, col0, col1 (exclusive ends) that may hold known cells
-    goal: str | None = None
-    steps: int = 0
-    last_frame_id: int = -1
-
-
 class MappingService(ServiceShell):
     name = "mapping"
 
@@ -85,7 +73,7 @@ class MappingService(ServiceShell):
         # detections can overtake the first frame of their episode: perception answers within milliseconds,
         # and the router forwards the large frame to mapping on its own; they wait here for it
         self.early_detections: EarlyInputs[Detections] = EarlyInputs(EARLY_DETECTIONS_EPISODES)
-        self.timing_s = {"integrate": 0.0, "frontiers": 0.0, "clusters": 0.0, "publish": 0.0}
+        self.timing_s = {"integrate": 0.0, "frontiers": 0.0, "clusters": 0.0, "publish": 0.0, "save": 0.0}
         self.processed = 0
         self.last_counts: dict[str, Any] = {}
 
@@ -99,9 +87,39 @@ class MappingService(ServiceShell):
                               "messages already made for them", registry=ctx.registry)
         self.early = Counter("lfg_mapping_early_detections_total",
                              "Detections that came before the first frame of their episode", registry=ctx.registry)
+        self.resumed = Counter("lfg_mapping_resumed_maps_total", "Episode maps taken up from LFG_MAPPING_STATE_PATH "
+                               "at start", registry=ctx.registry)
+        self._resume()
         ctx.subscribe(Stream.TASK, self.on_task)
         ctx.subscribe(Stream.FRAME, self.on_frame)
         ctx.subscribe(Stream.DETECTIONS, self.on_detections)
+
+    # ------------------------------------------------------------------ surviving a restart
+
+    def _resume(self) -> None:
+        """At start: go on with the map a mapping before this one was building (LFG_MAPPING_STATE_PATH)."""
+        path = self.settings.state_path
+        if path is None or not path.is_file():
+            return
+        cells_per_side = grid_spec_around(0.0, 0.0, self.settings.map_size_m, self.settings.cell_m).rows
+        try:
+            self.map = load_map(path, merge_radius_m=self.settings.merge_radius_m, cell_m=self.settings.cell_m,
+                                cells_per_side=cells_per_side)
+        except SavedMapError as exc:
+            log.warning("saved map not resumed", extra={"path": str(path), "detail": str(exc)[:300]})
+            path.unlink(missing_ok=True)
+            return
+        # the last frame mapped may come again (its answers died with the process): it is mapped again, with
+        # its detections
+        self.map.last_frame_id -= 1
+        self.resumed.inc()
+        self.last_counts = {"explored_fraction": round(self.map.grid.explored_fraction(), 4),
+                            "instances": len(self.map.instances)}
+        log.info("map resumed", extra={"episode_id": self.map.episode_id, "steps": self.map.steps})
+
+    def _save(self) -> None:
+        if self.settings.state_path is not None and self.map is not None:
+            save_map(self.map, self.settings.state_path)
 
     # ------------------------------------------------------------------ inputs
 
@@ -187,9 +205,12 @@ class MappingService(ServiceShell):
                                      linkage=self.settings.cluster_linkage)[:MAX_CLUSTERS]
         t_clusters = time.perf_counter()
         self._publish(frame, pose, frontiers, clusters, instances, without_detections=detections is None)
+        t_published = time.perf_counter()
+        self._save()
         t_done = time.perf_counter()
         for stage, seconds in (("integrate", t_integrated - started), ("frontiers", t_frontiers - t_integrated),
-                               ("clusters", t_clusters - t_frontiers), ("publish", t_done - t_clusters)):
+                               ("clusters", t_clusters - t_frontiers), ("publish", t_published - t_clusters),
+                               ("save", t_done - t_published)):
             self.timing_s[stage] += seconds
         self.processed += 1
         self.step_seconds.observe(t_done - started)

@@ -2,7 +2,8 @@
 mapping never learned the goal, as the task is published once; the task stream is now latched). A planner
 restarted just after mapping had published a step never got that step again, and lockstep stalled until the
 sim gave up; mapping now answers a frame the sim sends again with the messages it made for it. A sim started
-again takes its episode up from LFG_SIM_STATE_PATH."""
+again takes its episode up from LFG_SIM_STATE_PATH, and a mapping started again its map from
+LFG_MAPPING_STATE_PATH (before, it began a new map from the next frame and explored the house again)."""
 
 from __future__ import annotations
 
@@ -36,7 +37,8 @@ def _wait_for_step(stack: Stack, step: int, timeout_s: float = 60) -> None:
 @pytest.mark.parametrize("victim", ["mapping", "perception", "planner", "llm", "sim"])
 def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_path, victim):
     env = {"LFG_SIM_ACTION_TIMEOUT_S": "2", "LFG_SIM_MAX_RESENDS": "30",
-           "LFG_SIM_STATE_PATH": str(tmp_path / "sim-episode.json")}  # a sim started again goes on with its episode
+           # a sim started again goes on with its episode, a mapping with its map
+           "LFG_SIM_STATE_PATH": str(tmp_path / "sim-episode.json"), "LFG_MAPPING_STATE_PATH": str(tmp_path / "map.npz")}
     services = ROBOT_SERVICES
     if victim == "llm":  # LFG with the embedding scorer in the llm service; while it is down the planner is FBE
         env |= {"LFG_PLANNER_POLICY": "lfg", "LFG_LLM_VARIANT": "embedding", "LFG_LLM_CACHE_PATH": ""}
@@ -50,6 +52,7 @@ def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_pa
         runner.start()
         _wait_for_step(stack, 10)
         killed_at = state(stack, "sim")["episode"].get("step")
+        mapped_before = state(stack, "mapping")
         process = stack.processes.pop(victim)
         process.kill()
         process.wait(timeout=10)
@@ -57,11 +60,15 @@ def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_pa
         stack.start_service(victim)
         stack.wait_alive(session, (victim,), timeout_s=60)
         back_s = time.monotonic() - restarted
-        if victim == "mapping":  # its map reopens with the next frame the sim sends again
-            deadline = time.monotonic() + 30
-            while state(stack, "mapping")["episode_id"] is None and time.monotonic() < deadline:
-                time.sleep(0.2)
-            assert state(stack, "mapping")["goal"] is not None, "the restarted mapping does not know the goal"
+        if victim == "mapping":  # it goes on with the map it had, not a new one
+            mapped_after = state(stack, "mapping")
+            print(f"\nmapping before the kill: {mapped_before['steps']} steps, explored "
+                  f"{mapped_before['explored_fraction']}; after the restart: {mapped_after['steps']} steps, explored "
+                  f"{mapped_after['explored_fraction']}")
+            assert mapped_after["episode_id"] == mapped_before["episode_id"]
+            assert mapped_after["goal"] is not None, "the restarted mapping does not know the goal"
+            assert mapped_after["steps"] >= mapped_before["steps"] - 1  # the last may have died before its save
+            assert mapped_after["explored_fraction"] >= 0.9 * mapped_before["explored_fraction"] > 0
         runner.join(timeout=240)
         session.close()
     result = outcome["result"]
@@ -70,11 +77,18 @@ def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_pa
     assert result.success, result
 
 
-def test_a_sim_whose_saved_episode_is_unreadable_starts_without_it(tmp_path):
-    saved = tmp_path / "sim-episode.json"
-    saved.write_text('{"request": {"world": "moon"}, "episode_id": ')
-    with Stack.on_free_ports("restart-bad", log_dir=tmp_path, env={"LFG_SIM_STATE_PATH": str(saved)}) as stack:
-        stack.ensure(("sim",), timeout_s=60)
-        assert state(stack, "sim")["episode"] == {"running": False}
+@pytest.mark.parametrize("service, variable, file_name, content, message", [
+    ("sim", "LFG_SIM_STATE_PATH", "sim-episode.json", b'{"request": {"world": "moon"}, "episode_id": ',
+     "saved episode not resumed"),
+    ("mapping", "LFG_MAPPING_STATE_PATH", "map.npz", b"PK\x03\x04 half a zip", "saved map not resumed"),
+])
+def test_a_service_whose_saved_state_is_unreadable_starts_without_it(tmp_path, service, variable, file_name,
+                                                                      content, message):
+    saved = tmp_path / file_name
+    saved.write_bytes(content)
+    with Stack.on_free_ports(f"restart-bad-{service}", log_dir=tmp_path, env={variable: str(saved)}) as stack:
+        stack.ensure((service,), timeout_s=60)
+        idle = state(stack, service)
+        assert idle["episode"] == {"running": False} if service == "sim" else idle["episode_id"] is None
     assert not saved.exists()
-    assert "saved episode not resumed" in (tmp_path / "sim.log").read_text()
+    assert message in (tmp_path / f"{service}.log").read_text()
