@@ -146,3 +146,43 @@ class EarlyInputs(Generic[T]):
 
     def __len__(self) -> int:
         return len(self._held)
+
+
+class SequenceGaps:
+    """The sequence numbers each publisher skipped and that have not arrived since (a recovered stream
+    delivers them late, or never: then they were lost).
+
+    A publisher is known by its key; its numbers count up from 1. A number below the last one that was not
+    missing means the publisher started again: what it still missed before is then given up as lost.
+    At most `cap` missing numbers are kept per key; beyond that they are counted as lost at once.
+    """
+
+    def __init__(self, cap: int = 4096) -> None:
+        self.cap = cap
+        self._last: dict[str, int] = {}
+        self._missing: dict[str, set[int]] = {}
+        self.lost = 0
+
+    def see(self, key: str, seq: int) -> None:
+        last = self._last.get(key)
+        missing = self._missing.setdefault(key, set())
+        if last is None or seq == last + 1:
+            self._last[key] = seq
+        elif seq > last + 1:
+            skipped = range(last + 1, seq)
+            room = max(0, self.cap - len(missing))
+            missing.update(skipped[:room])
+            self.lost += max(0, len(skipped) - room)
+            self._last[key] = seq
+        elif seq in missing:
+            missing.discard(seq)
+        elif seq < last:  # a publisher started again
+            self.lost += len(missing)
+            missing.clear()
+            self._last[key] = seq
+        # seq == last: the same message again (a resend), nothing missed
+
+    def missing(self, key: str | None = None) -> int:
+        """Numbers skipped and not arrived, of one key or of all."""
+        keys = [key] if key is not None else list(self._missing)
+        return sum(len(self._missing.get(k, ())) for k in keys)

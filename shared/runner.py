@@ -26,7 +26,7 @@ from fastapi import APIRouter, FastAPI, Response
 from fastapi.responses import JSONResponse, PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
-from shared.bus import Envelope, Inbox, is_connected, open_session
+from shared.bus import Envelope, Inbox, SequenceGaps, is_connected, open_session
 from shared.config import EXIT_PORT_IN_USE, BusSettings
 from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_key, liveliness_pattern, robot_of
 from shared.logs import OnceEvery
@@ -58,6 +58,10 @@ class ServiceMetrics:
                                 ["stream", "reason"], registry=r)
         self.published = Counter("lfg_messages_published_total", "Messages published", ["stream"], registry=r)
         self.handler_errors = Counter("lfg_handler_errors_total", "Handler exceptions", ["stream"], registry=r)
+        self.missing = Gauge("lfg_messages_missing", "Sequence numbers a publisher skipped that have not arrived "
+                             "(yet: a recovered stream may deliver them late)", ["stream"], registry=r)
+        self.lost = Counter("lfg_messages_lost_total", "Sequence numbers given up: their publisher started again "
+                            "before they came", ["stream"], registry=r)
         self.inbox_dropped = Counter("lfg_inbox_dropped_total", "Inputs dropped: loop behind", registry=r)
         self.inbox_depth = Gauge("lfg_inbox_depth", "Inputs waiting for the loop", registry=r)
         self.handler_seconds = Histogram("lfg_handler_seconds", "Time spent handling one input", ["stream"],
@@ -205,6 +209,7 @@ class ServiceRunner:
         self.started_s = time.time()
         self._state: dict[str, Any] = {}
         self._last_input_s: dict[Stream, float] = {}  # loop thread only
+        self._gaps: dict[Stream, SequenceGaps] = {}  # loop thread only
         self._expected_since: dict[Stream, float] = {}
         self._silent: dict[str, float] = {}  # replaced whole by the loop thread, read by /healthz
         # the robot's services whose liveliness token is up: Zenoh's thread replaces it whole, /state reads it
@@ -355,9 +360,18 @@ class ServiceRunner:
         message = self._decode(envelope, _STREAM_TYPES[stream], stream.path)
         if isinstance(message, str):
             return
+        self._count_gaps(stream, envelope.key, message.seq)
         started = time.perf_counter()
         self._guarded(stream.path, lambda: route.handler(message))
         self.metrics.handler_seconds.labels(stream.path).observe(time.perf_counter() - started)
+
+    def _count_gaps(self, stream: Stream, key: str, seq: int) -> None:
+        gaps = self._gaps.setdefault(stream, SequenceGaps())
+        lost_before = gaps.lost
+        gaps.see(key, seq)
+        self.metrics.missing.labels(stream.path).set(gaps.missing())
+        if gaps.lost > lost_before:
+            self.metrics.lost.labels(stream.path).inc(gaps.lost - lost_before)
 
     def _decode(self, envelope: Envelope, message_type: type[Message], what: str) -> Message | str:
         """The message, or why it was rejected (counted and logged): bad bytes, or a robot id that is not the

@@ -1,6 +1,6 @@
 """The router killed and started again mid-episode: the episode finishes and no message of a recovered stream
 is lost (issue: in realtime the frames sent during the outage were lost). Every service counts what it
-received; the sim counts the frames it sent."""
+received and the sequence numbers it is missing on each stream; the sim counts the frames it sent."""
 
 from __future__ import annotations
 
@@ -57,8 +57,12 @@ def test_an_episode_survives_a_router_restart_and_no_frame_is_lost(tmp_path, mod
         sent = state(stack, "sim")["frames_sent"]
         got = {s: metric(stack, s, "lfg_messages_received_total", stream="sensors/frame")
                for s in ("perception", "mapping")}
+        missing = {s: metric(stack, s, "lfg_messages_missing") + metric(stack, s, "lfg_messages_lost_total")
+                   for s in ROBOT_SERVICES}
     result = outcome["result"]
     print(f"\n{mode}: router down 2.0 s; services connected again {reconnect_s} s after its restart; episode "
-          f"{result.end_reason} after {result.steps} steps; frames sent {sent}, received {got}")
+          f"{result.end_reason} after {result.steps} steps; frames sent {sent}, received {got}; "
+          f"sequence numbers missing or lost, over every stream each service reads: {missing}")
     assert result.end_reason in ("stop", "max_steps")
     assert got == {"perception": sent, "mapping": sent}
+    assert missing == dict.fromkeys(ROBOT_SERVICES, 0.0)
