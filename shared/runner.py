@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
 import socket
 import sys
 import threading
@@ -35,6 +36,8 @@ from shared.messages import DecodeError, Message, decode, encode, stream_types
 log = logging.getLogger(__name__)
 
 STATE_REFRESH_S = 0.2
+# after SIGTERM/SIGINT a service whose loop is busy (a long load) is ended this many seconds later
+STOP_GRACE_S = 5.0
 # how often a subscriber of a recovered stream asks the publishers' caches for what it missed
 RECOVERY_QUERY_PERIOD = timedelta(seconds=0.5)
 _STREAM_TYPES = stream_types()
@@ -424,13 +427,27 @@ def service_main(name: str, make_shell: Callable[[Any], ServiceShell], settings_
     run_service(shell, bus, settings.http_port)
 
 
+def _exit_now(service: str, signal_name: str) -> None:
+    log.error("service did not stop in time; exiting", extra={"signal": signal_name, "grace_s": STOP_GRACE_S})
+    logging.shutdown()
+    os._exit(1)
+
+
 def run_service(shell: ServiceShell, settings: BusSettings, http_port: int) -> None:
     """Entry point helper for `python -m services.<name>`: run until SIGINT/SIGTERM."""
     import signal
 
     runner = ServiceRunner(shell, settings, http_port)
-    signal.signal(signal.SIGTERM, lambda *_: runner.stop())
-    signal.signal(signal.SIGINT, lambda *_: runner.stop())
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        runner.stop()
+        # the loop stops between two inputs; one input that keeps it busy must not keep the process alive
+        watchdog = threading.Timer(STOP_GRACE_S, _exit_now, args=(shell.name, signal.Signals(signum).name))
+        watchdog.daemon = True
+        watchdog.start()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     try:
         runner.run()
     except ServiceStartError as exc:
