@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import httpx
 import pytest
 
 from lab.stack import ALL_SERVICES
@@ -24,3 +25,12 @@ def test_every_route_keeps_to_its_openapi_schema(stack, service):
     summary = [line for line in run.stdout.splitlines() if "generated" in line or "issues found" in line.lower()]
     print(f"\n{service}: {' | '.join(s.strip(' =') for s in summary)}")
     assert run.returncode == 0, run.stdout[-3000:]
+
+
+@pytest.mark.parametrize("service", ALL_SERVICES)
+def test_no_route_changes_state(stack, service):
+    """REST is for looking: a route that changed state would need a token (docs/architecture.md, "Who may
+    act"), so none may exist without one."""
+    paths = httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/openapi.json", timeout=10).json()["paths"]
+    methods = {method.upper() for operations in paths.values() for method in operations}
+    assert methods == {"GET"}, f"{service} serves {sorted(methods)} on {sorted(paths)}"
