@@ -145,6 +145,8 @@ class PerceptionSettings(ServiceSettings):
     model_labels: str = Field("", description="comma-separated label of each class id of the TorchScript model")
     score_threshold: float = Field(0.5, ge=0, le=1)
     min_mask_px: int = Field(20, ge=1)
+    segmentation_wait_s: float = Field(2.0, ge=0, description="semantic detector: how long a frame waits for "
+                                       "its segmentation before it is answered with no detections")
     noise_miss_prob: float = Field(0.0, ge=0, le=1)
     noise_false_label_prob: float = Field(0.0, ge=0, le=1)
     noise_jitter_m: float = Field(0.0, ge=0)

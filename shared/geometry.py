@@ -78,7 +78,11 @@ class GridSpec:
 
 @dataclass(frozen=True)
 class CameraModel:
-    """Pinhole camera of the (simulated or real) robot, in the Habitat ObjectNav setup by default."""
+    """Pinhole camera of the (simulated or real) robot, in the Habitat ObjectNav setup by default.
+
+    The sim's camera is given by its horizontal field of view (square pixels, principal point at the
+    centre); a real camera by its intrinsics (fx, fy, cx, cy from its CameraInfo), which then win.
+    """
 
     width_px: int = 160
     height_px: int = 120
@@ -86,18 +90,36 @@ class CameraModel:
     height_m: float = 0.88
     min_depth_m: float = 0.5
     max_depth_m: float = 5.0
+    fx_px: float | None = None
+    fy_px: float | None = None
+    cx_px: float | None = None
+    cy_px: float | None = None
+
+    @classmethod
+    def from_intrinsics(cls, width_px: int, height_px: int, fx_px: float, fy_px: float, cx_px: float, cy_px: float,
+                        **rest: float) -> "CameraModel":
+        hfov_deg = math.degrees(2.0 * math.atan2(width_px / 2.0, fx_px))
+        return cls(width_px=width_px, height_px=height_px, hfov_deg=hfov_deg, fx_px=fx_px, fy_px=fy_px, cx_px=cx_px,
+                   cy_px=cy_px, **rest)
 
     @property
     def focal_px(self) -> float:
+        """Horizontal focal length (fx)."""
+        if self.fx_px is not None:
+            return self.fx_px
         return (self.width_px / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
 
     @property
+    def focal_y_px(self) -> float:
+        return self.fy_px if self.fy_px is not None else self.focal_px
+
+    @property
     def cx(self) -> float:
-        return (self.width_px - 1) / 2.0
+        return self.cx_px if self.cx_px is not None else (self.width_px - 1) / 2.0
 
     @property
     def cy(self) -> float:
-        return (self.height_px - 1) / 2.0
+        return self.cy_px if self.cy_px is not None else (self.height_px - 1) / 2.0
 
     def column_angles_rad(self) -> np.ndarray:
         """Bearing of each pixel column relative to the optical axis, positive to the left."""
@@ -107,7 +129,7 @@ class CameraModel:
     def row_tangents(self) -> np.ndarray:
         """tan(elevation) of each pixel row: positive above the horizon."""
         v = np.arange(self.height_px, dtype=np.float64)
-        return (self.cy - v) / self.focal_px
+        return (self.cy - v) / self.focal_y_px
 
     def backproject(self, depth_m: np.ndarray, pose: Pose2D) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World x, y and height above the floor of every pixel (NaN where depth is invalid)."""
@@ -120,7 +142,7 @@ class CameraModel:
         u = np.arange(w, dtype=np.float64)[None, :]
         v = np.arange(h, dtype=np.float64)[:, None]
         left = (self.cx - u) * z / self.focal_px
-        up = (self.cy - v) * z / self.focal_px
+        up = (self.cy - v) * z / self.focal_y_px
         c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
         x = pose.x_m + z * c - left * s
         y = pose.y_m + z * s + left * c

@@ -43,6 +43,7 @@ class Stream(Enum):
     """Every pub/sub stream of the system; a typo in a stream name fails at import, not at run time."""
 
     FRAME = _reliable("sensors/frame")
+    SEGMENTATION = _reliable("sensors/segmentation")
     TASK = _reliable("episode/task", latched=True)
     DETECTIONS = _reliable("perception/detections")
     MAP_GRID = _reliable("map/grid")

@@ -41,20 +41,26 @@ class WirePose(WireModel):
 
 
 class CameraInfo(WireModel):
+    """A pinhole camera as a ROS CameraInfo gives it (fx, fy, cx, cy in pixels), with its height and range."""
+
     width_px: Annotated[int, Field(ge=8, le=1280)]
     height_px: Annotated[int, Field(ge=8, le=960)]
-    hfov_deg: Annotated[float, Field(gt=1.0, lt=179.0)]
+    fx_px: Annotated[float, Field(gt=1.0, le=1e5)]
+    fy_px: Annotated[float, Field(gt=1.0, le=1e5)]
+    cx_px: Annotated[float, Field(ge=-1e4, le=1e4)]
+    cy_px: Annotated[float, Field(ge=-1e4, le=1e4)]
     height_m: Annotated[float, Field(gt=0.0, le=3.0)]
     min_depth_m: Annotated[float, Field(ge=0.0)]
     max_depth_m: Annotated[float, Field(gt=0.0, le=100.0)]
 
     @classmethod
     def of(cls, camera: CameraModel) -> "CameraInfo":
-        return cls(width_px=camera.width_px, height_px=camera.height_px, hfov_deg=camera.hfov_deg,
-                   height_m=camera.height_m, min_depth_m=camera.min_depth_m, max_depth_m=camera.max_depth_m)
+        return cls(width_px=camera.width_px, height_px=camera.height_px, fx_px=camera.focal_px,
+                   fy_px=camera.focal_y_px, cx_px=camera.cx, cy_px=camera.cy, height_m=camera.height_m,
+                   min_depth_m=camera.min_depth_m, max_depth_m=camera.max_depth_m)
 
     def to_camera(self) -> CameraModel:
-        return CameraModel(**self.model_dump())
+        return CameraModel.from_intrinsics(**self.model_dump())
 
 
 class GridInfo(WireModel):
@@ -118,7 +124,10 @@ class ClusterScore(WireModel):
 # Messages
 
 class Frame(Message):
-    """One egocentric observation of the robot (sim or a real robot bridge)."""
+    """One egocentric observation as a robot's camera and odometry give it: RGB, depth, intrinsics, pose.
+
+    No ground truth: what a segmentation node (or the sim, standing in for a perfect one) says about the
+    pixels comes on its own stream (Segmentation)."""
 
     kind: ClassVar[str] = "frame"
     episode_id: EpisodeId
@@ -127,19 +136,39 @@ class Frame(Message):
     pose: WirePose
     camera: CameraInfo
     rgb: WireArray("uint8", 3, 8 * MB, trailing=(3,))
-    depth: WireArray("float32", 2, 8 * MB)
-    semantic: WireArray("int32", 2, 8 * MB)
-    instance_labels: Annotated[dict[int, Label], Field(max_length=4096)]
+    depth: WireArray("float32", 2, 8 * MB)  # metres along the optical axis; 0: no return (the wire has no NaN)
 
     @model_validator(mode="after")
     def _shapes_match_camera(self) -> "Frame":
-        expected = (self.camera.height_px, self.camera.width_px)
-        for name in ("rgb", "depth", "semantic"):
-            if tuple(getattr(self, name).shape[:2]) != expected:
-                raise ValueError(f"{name} is {getattr(self, name).shape[:2]}, camera says {expected}")
+        _check_image_shape(self, ("rgb", "depth"))
         if (self.depth < 0).any():
             raise ValueError("negative depth")
         return self
+
+
+class Segmentation(Message):
+    """Instance segmentation of one frame, as a segmentation node publishes it: an image of instance ids
+    (0: nothing) and the label of each id. The sim publishes its own, exact (the paper's simulated runs
+    use ground-truth semantics); on a robot it comes from a segmentation node through the bridge."""
+
+    kind: ClassVar[str] = "segmentation"
+    episode_id: EpisodeId
+    frame_id: NonNegInt
+    camera: CameraInfo
+    instance_ids: WireArray("int32", 2, 8 * MB)
+    labels: Annotated[dict[int, Label], Field(max_length=4096)]
+
+    @model_validator(mode="after")
+    def _shape_matches_camera(self) -> "Segmentation":
+        _check_image_shape(self, ("instance_ids",))
+        return self
+
+
+def _check_image_shape(message: Frame | Segmentation, fields: tuple[str, ...]) -> None:
+    expected = (message.camera.height_px, message.camera.width_px)
+    for name in fields:
+        if tuple(getattr(message, name).shape[:2]) != expected:
+            raise ValueError(f"{name} is {getattr(message, name).shape[:2]}, camera says {expected}")
 
 
 class Task(Message):
@@ -365,7 +394,7 @@ class LlmUsage(Message):
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.kind: cls
-    for cls in (Frame, Task, Detections, MapGrid, MapSnapshot, Frontiers, Clusters, GoalSighting, Scores,
+    for cls in (Frame, Segmentation, Task, Detections, MapGrid, MapSnapshot, Frontiers, Clusters, GoalSighting, Scores,
                 ActionCommand, Subgoal, EpisodeStatus, EpisodeResult, EpisodeRequest, EpisodeStarted,
                 LlmUsageQuery, LlmUsage)
 }
@@ -376,7 +405,8 @@ def stream_types() -> dict:
     from shared.keys import Stream
 
     return {
-        Stream.FRAME: Frame, Stream.TASK: Task, Stream.DETECTIONS: Detections, Stream.MAP_GRID: MapGrid,
+        Stream.FRAME: Frame, Stream.SEGMENTATION: Segmentation, Stream.TASK: Task, Stream.DETECTIONS: Detections,
+        Stream.MAP_GRID: MapGrid,
         Stream.MAP_SNAPSHOT: MapSnapshot, Stream.FRONTIERS: Frontiers, Stream.CLUSTERS: Clusters,
         Stream.GOAL_SIGHTING: GoalSighting, Stream.SCORES: Scores, Stream.ACTION: ActionCommand,
         Stream.SUBGOAL: Subgoal, Stream.STATUS: EpisodeStatus, Stream.RESULT: EpisodeResult,

@@ -136,9 +136,8 @@ def _project_torch(depth_m: Any, pose: Pose2D, camera: CameraModel, device: str 
     rows = pixel_index[:, 0]
     cols = pixel_index[:, 1]
     z = z_all[rows, cols]
-    inv_focal = 1.0 / camera.focal_px
-    left = (camera.cx - cols.to(torch.float32)) * z * inv_focal
-    up = (camera.cy - rows.to(torch.float32)) * z * inv_focal
+    left = (camera.cx - cols.to(torch.float32)) * z / camera.focal_px
+    up = (camera.cy - rows.to(torch.float32)) * z / camera.focal_y_px
     c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
     dx = z * c - left * s
     dy = z * s + left * c

@@ -35,41 +35,47 @@ class DetectorOutputError(ValueError):
 
 @dataclass(frozen=True)
 class FrameView:
-    """What a detector sees of one sensor frame (the service shell builds it from the wire message).
+    """What a detector sees of one sensor frame (the service shell builds it from the wire messages).
 
-    ``depth`` is z-depth in metres (0 = no reading); ``semantic`` holds per-pixel instance ids
-    (0 = none) and ``instance_labels`` maps an instance id to its category.
+    ``depth`` is z-depth in metres (0 = no reading). ``semantic`` and ``instance_labels`` come from
+    the frame's segmentation, when there is one: per-pixel instance ids (0 = none) and the category
+    of each id.
     """
 
     rgb: np.ndarray
     depth: np.ndarray
-    semantic: np.ndarray
-    instance_labels: Mapping[int, str]
     pose: Pose2D
     camera: CameraModel
     frame_id: int
+    semantic: np.ndarray | None = None
+    instance_labels: Mapping[int, str] | None = None
 
     def __post_init__(self) -> None:
         expected = (self.camera.height_px, self.camera.width_px)
         if self.depth.ndim != 2 or self.depth.shape != expected:
             raise FrameError(f"depth has shape {self.depth.shape}, camera expects {expected}")
-        if self.semantic.shape != expected:
-            raise FrameError(f"semantic has shape {self.semantic.shape}, camera expects {expected}")
         if self.rgb.shape != (*expected, 3):
             raise FrameError(f"rgb has shape {self.rgb.shape}, camera expects {(*expected, 3)}")
         if self.rgb.dtype != np.uint8:
             raise FrameError(f"rgb must be uint8, got {self.rgb.dtype}")
         if not np.issubdtype(self.depth.dtype, np.floating):
             raise FrameError(f"depth must be floating point metres, got {self.depth.dtype}")
-        if not np.issubdtype(self.semantic.dtype, np.integer):
-            raise FrameError(f"semantic must hold integer instance ids, got {self.semantic.dtype}")
-        instance_ids = self.instance_labels
-        if any(isinstance(key, bool) or not isinstance(key, (int, np.integer)) for key in instance_ids):
-            raise FrameError("instance_labels keys must be integer instance ids")
+        if (self.semantic is None) != (self.instance_labels is None):
+            raise FrameError("a segmentation needs both its instance ids and their labels")
+        if self.semantic is not None:
+            self._check_segmentation(expected)
         frame_id = self.frame_id
         if isinstance(frame_id, bool) or not isinstance(frame_id, (int, np.integer)) or frame_id < 0:
             # The noise generator is seeded with (seed, frame_id): it needs a non-negative integer.
             raise FrameError(f"frame_id must be a non-negative integer, got {frame_id!r}")
+
+    def _check_segmentation(self, expected: tuple[int, int]) -> None:
+        if self.semantic.shape != expected:
+            raise FrameError(f"semantic has shape {self.semantic.shape}, camera expects {expected}")
+        if not np.issubdtype(self.semantic.dtype, np.integer):
+            raise FrameError(f"semantic must hold integer instance ids, got {self.semantic.dtype}")
+        if any(isinstance(key, bool) or not isinstance(key, (int, np.integer)) for key in self.instance_labels):
+            raise FrameError("instance_labels keys must be integer instance ids")
 
 
 @dataclass(frozen=True)
@@ -90,7 +96,10 @@ class DetectedObject:
 
 
 class Detector(Protocol):
-    """Anything that turns a frame into located detections."""
+    """Anything that turns a frame into located detections. One that reads a segmentation (not the
+    image) says so, and gets only frames that have one."""
+
+    needs_segmentation: bool
 
     def detect(self, frame: FrameView) -> list[DetectedObject]: ...
 

@@ -59,6 +59,10 @@ class NoisyDetector:
             raise DetectorConfigError(f"seed must be a non-negative integer, got {seed!r}")
         self.seed = int(seed)
 
+    @property
+    def needs_segmentation(self) -> bool:
+        return self.inner.needs_segmentation
+
     def detect(self, frame: FrameView) -> list[DetectedObject]:
         clean = self.inner.detect(frame)
         if not clean:

@@ -10,6 +10,7 @@ import numpy as np
 from services.perception.detection import (
     DetectedObject,
     DetectorConfigError,
+    FrameError,
     FrameView,
     detection_sort_key,
     locate_on_columns,
@@ -81,6 +82,8 @@ class SemanticDetector:
     pixels, seen at their median column, back-projected with the camera model.
     """
 
+    needs_segmentation = True
+
     def __init__(self, min_mask_px: int = 20, max_detections: int = 64) -> None:
         if min_mask_px < 1:
             raise DetectorConfigError(f"min_mask_px must be >= 1, got {min_mask_px}")
@@ -91,6 +94,8 @@ class SemanticDetector:
 
     def detect(self, frame: FrameView) -> list[DetectedObject]:
         camera = frame.camera
+        if frame.semantic is None:
+            raise FrameError("the semantic detector needs the frame's segmentation")
         height, width = frame.semantic.shape
         known_ids = np.array(sorted(i for i in frame.instance_labels if i != 0), dtype=np.int64)
         if known_ids.size == 0:

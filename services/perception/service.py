@@ -1,4 +1,10 @@
-"""Perception shell: frames in, located detections out (docs/architecture.md, "Services and data flow")."""
+"""Perception shell: frames in, located detections out (docs/architecture.md, "Services and data flow").
+
+A detector that reads a segmentation (the semantic one) gets each frame joined with the segmentation of
+the same frame, which comes on its own stream and may arrive before or after it. A frame whose
+segmentation has not come within `LFG_PERCEPTION_SEGMENTATION_WAIT_S` is answered with no detections, so
+mapping does not wait for it.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +17,13 @@ from prometheus_client import Counter, Histogram
 from services.perception.detectors import Detector, FrameError, FrameView, build_detector
 from shared.config import PerceptionSettings
 from shared.keys import Stream
-from shared.messages import Detection, Detections, Frame, WirePose
+from shared.messages import Detection, Detections, Frame, Segmentation, WirePose
 from shared.runner import ServiceContext, ServiceShell
 
 log = logging.getLogger(__name__)
+
+MAX_WAITING = 16  # frames (and segmentations) waiting for their other half; older ones give way
+FrameKey = tuple[str, int]  # episode id, frame id
 
 
 def detector_from_settings(settings: PerceptionSettings) -> Detector:
@@ -45,6 +54,8 @@ class PerceptionService(ServiceShell):
         self.frames = 0
         self.last: dict[str, Any] = {}
         self.detect_s_total = 0.0
+        self.waiting_frames: dict[FrameKey, tuple[Frame, float]] = {}
+        self.waiting_segmentations: dict[FrameKey, Segmentation] = {}
 
     def setup(self, ctx: ServiceContext) -> None:
         self.ctx = ctx
@@ -54,14 +65,50 @@ class PerceptionService(ServiceShell):
                                     registry=ctx.registry)
         self.detect_seconds = Histogram("lfg_perception_detect_seconds", "Detector time per frame",
                                         registry=ctx.registry)
+        self.unsegmented = Counter("lfg_perception_frames_without_segmentation_total", "Frames answered with no "
+                                   "detections: their segmentation did not come in time", registry=ctx.registry)
         ctx.subscribe(Stream.FRAME, self.on_frame)
+        if self.detector.needs_segmentation:
+            ctx.subscribe(Stream.SEGMENTATION, self.on_segmentation)
 
     def on_frame(self, frame: Frame) -> None:
+        if not self.detector.needs_segmentation:
+            self._detect(frame, None)
+            return
+        key = (frame.episode_id, frame.frame_id)
+        if key in self.waiting_segmentations:
+            self._detect(frame, self.waiting_segmentations.pop(key))
+        else:
+            self._wait(self.waiting_frames, key, (frame, time.monotonic()))
+
+    def on_segmentation(self, segmentation: Segmentation) -> None:
+        key = (segmentation.episode_id, segmentation.frame_id)
+        if key in self.waiting_frames:
+            self._detect(self.waiting_frames.pop(key)[0], segmentation)
+        else:
+            self._wait(self.waiting_segmentations, key, segmentation)
+
+    @staticmethod
+    def _wait(waiting: dict, key: FrameKey, item: Any) -> None:
+        waiting[key] = item
+        while len(waiting) > MAX_WAITING:
+            waiting.pop(next(iter(waiting)))
+
+    def tick(self, now_s: float) -> None:
+        for key, (frame, arrived_s) in list(self.waiting_frames.items()):
+            if now_s - arrived_s > self.settings.segmentation_wait_s:
+                del self.waiting_frames[key]
+                self.unsegmented.inc()
+                self._publish(frame, [])
+
+    def _detect(self, frame: Frame, segmentation: Segmentation | None) -> None:
         started = time.perf_counter()
         try:
-            view = FrameView(rgb=frame.rgb, depth=frame.depth, semantic=frame.semantic,
-                             instance_labels=frame.instance_labels, pose=frame.pose.to_pose(),
-                             camera=frame.camera.to_camera(), frame_id=frame.frame_id)
+            camera = frame.camera.to_camera()
+            view = FrameView(rgb=frame.rgb, depth=frame.depth, pose=frame.pose.to_pose(), camera=camera,
+                             frame_id=frame.frame_id,
+                             semantic=segmentation.instance_ids if segmentation else None,
+                             instance_labels=segmentation.labels if segmentation else None)
         except FrameError as exc:
             self.frame_errors.inc()
             log.warning("frame refused", extra={"frame_id": frame.frame_id, "detail": str(exc)})
@@ -75,6 +122,9 @@ class PerceptionService(ServiceShell):
                                 confidence=float(min(1.0, max(0.0, d.confidence)))) for d in found]
         for d in detections:
             self.detections_total.labels(d.label).inc()
+        self._publish(frame, detections)
+
+    def _publish(self, frame: Frame, detections: list[Detection]) -> None:
         self.ctx.publish(Stream.DETECTIONS, Detections, episode_id=frame.episode_id, frame_id=frame.frame_id,
                          pose=WirePose.of(frame.pose.to_pose()), detections=detections)
         self.frames += 1
@@ -83,4 +133,5 @@ class PerceptionService(ServiceShell):
 
     def state(self) -> dict[str, Any]:
         return {"service": self.name, "detector": self.settings.detector, "frames": self.frames,
+                "waiting_for_segmentation": len(self.waiting_frames),
                 "detect_ms_mean": round(1000 * self.detect_s_total / max(1, self.frames), 3), "last": self.last}

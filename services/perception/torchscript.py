@@ -37,6 +37,8 @@ class TorchScriptDetector:
     valid depth are skipped.
     """
 
+    needs_segmentation = False
+
     def __init__(
         self,
         model_path: str | Path,

@@ -48,6 +48,7 @@ from shared.messages import (
     EpisodeResult,
     EpisodeStarted,
     Frame,
+    Segmentation,
     Task,
     WirePose,
 )
@@ -245,9 +246,13 @@ class SimService(ServiceShell):
         self.render_s_total += elapsed
         visible = np.flatnonzero(np.bincount(frame.semantic.ravel()))  # ids are >= 0; np.unique sorts: slower
         labels = {int(i): ep.world.instances[int(i)].category for i in visible if i > 0}
+        camera = CameraInfo.of(self.camera)
+        # the sim is also the robot's segmentation node, an exact one: its segmentation goes first, so the
+        # semantic detector seldom waits for it
+        self.ctx.publish(Stream.SEGMENTATION, Segmentation, episode_id=ep.episode_id, frame_id=ep.frame_id,
+                         camera=camera, instance_ids=frame.semantic, labels=labels)
         self.ctx.publish(Stream.FRAME, Frame, episode_id=ep.episode_id, frame_id=ep.frame_id, step=ep.step,
-                         pose=WirePose.of(ep.pose), camera=CameraInfo.of(self.camera), rgb=frame.rgb,
-                         depth=frame.depth, semantic=frame.semantic, instance_labels=labels)
+                         pose=WirePose.of(ep.pose), camera=camera, rgb=frame.rgb, depth=frame.depth)
         ep.frame_sent_s = time.monotonic()
         self.frames_sent += 1
         self._save()

@@ -25,7 +25,7 @@ from tests.integration.probes import metric
 pytestmark = pytest.mark.integration
 
 ROBOT = "it1"
-PAYLOADS_PER_STREAM = 800  # 13 streams: 10,400 payloads, and 2 x 150 queries
+PAYLOADS_PER_STREAM = 800  # 14 streams: 11,200 payloads, and 2 x 150 queries
 QUERIES_PER_ENDPOINT = 150
 
 

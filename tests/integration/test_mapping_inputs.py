@@ -37,7 +37,7 @@ def _frame(episode_id: str, frame_id: int) -> Frame:
     camera = CameraModel(width_px=16, height_px=12)
     return Frame(robot_id=ROBOT, seq=frame_id, stamp_s=0.0, episode_id=episode_id, frame_id=frame_id, step=frame_id,
                  pose=POSE, camera=CameraInfo.of(camera), rgb=np.zeros((12, 16, 3), np.uint8),
-                 depth=np.full((12, 16), 2.5, np.float32), semantic=np.zeros((12, 16), np.int32), instance_labels={})
+                 depth=np.full((12, 16), 2.5, np.float32))
 
 
 def _detections(episode_id: str, frame_id: int, label: str = "chair") -> Detections:

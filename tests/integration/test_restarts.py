@@ -38,7 +38,8 @@ def _wait_for_step(stack: Stack, step: int, timeout_s: float = 60) -> None:
 def test_a_service_restarted_mid_episode_rejoins_and_the_episode_succeeds(tmp_path, victim):
     env = {"LFG_SIM_ACTION_TIMEOUT_S": "2", "LFG_SIM_MAX_RESENDS": "30",
            # a sim started again goes on with its episode, a mapping with its map
-           "LFG_SIM_STATE_PATH": str(tmp_path / "sim-episode.json"), "LFG_MAPPING_STATE_PATH": str(tmp_path / "map.npz")}
+           "LFG_SIM_STATE_PATH": str(tmp_path / "sim-episode.json"),
+           "LFG_MAPPING_STATE_PATH": str(tmp_path / "map.npz")}
     services = ROBOT_SERVICES
     if victim == "llm":  # LFG with the embedding scorer in the llm service; while it is down the planner is FBE
         env |= {"LFG_PLANNER_POLICY": "lfg", "LFG_LLM_VARIANT": "embedding", "LFG_LLM_CACHE_PATH": ""}

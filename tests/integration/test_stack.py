@@ -124,12 +124,10 @@ def _frame_like(**overrides) -> bytes:
     """A frame-shaped payload with one thing wrong, to exercise the validation path past msgpack."""
     body = {"kind": "frame", "schema_version": 1, "robot_id": ROBOT, "seq": 1, "stamp_s": 1.0, "episode_id": "x",
             "frame_id": 0, "step": 0, "pose": {"x_m": 0.0, "y_m": 0.0, "yaw_rad": 0.0},
-            "camera": {"width_px": 16, "height_px": 12, "hfov_deg": 79.0, "height_m": 0.88, "min_depth_m": 0.5,
-                       "max_depth_m": 5.0},
+            "camera": {"width_px": 16, "height_px": 12, "fx_px": 9.7, "fy_px": 9.7, "cx_px": 7.5, "cy_px": 5.5,
+                       "height_m": 0.88, "min_depth_m": 0.5, "max_depth_m": 5.0},
             "rgb": {"dtype": "uint8", "shape": [12, 16, 3], "data": bytes(12 * 16 * 3)},
-            "depth": {"dtype": "float32", "shape": [12, 16], "data": np.ones((12, 16), np.float32).tobytes()},
-            "semantic": {"dtype": "int32", "shape": [12, 16], "data": bytes(12 * 16 * 4)},
-            "instance_labels": {}}
+            "depth": {"dtype": "float32", "shape": [12, 16], "data": np.ones((12, 16), np.float32).tobytes()}}
     body.update(overrides)
     return msgpack.packb(body, use_bin_type=True)
 
@@ -145,8 +143,8 @@ MALFORMED = [
     _frame_like(robot_id="someone-else"),
     b"\x00" * (17 * 1024 * 1024),
 ]
-INPUTS = [Stream.FRAME, Stream.TASK, Stream.DETECTIONS, Stream.MAP_GRID, Stream.FRONTIERS, Stream.CLUSTERS,
-          Stream.GOAL_SIGHTING, Stream.SCORES, Stream.ACTION]
+INPUTS = [Stream.FRAME, Stream.SEGMENTATION, Stream.TASK, Stream.DETECTIONS, Stream.MAP_GRID, Stream.FRONTIERS,
+          Stream.CLUSTERS, Stream.GOAL_SIGHTING, Stream.SCORES, Stream.ACTION]
 
 
 def test_malformed_messages_on_every_input_topic_do_not_stop_an_episode(stack, session):
@@ -174,8 +172,10 @@ def test_malformed_messages_on_every_input_topic_do_not_stop_an_episode(stack, s
         assert httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/healthz", timeout=5).status_code == 200
 
 
-def test_an_unknown_house_is_refused_with_a_clear_error(stack, session):
+def test_an_unknown_house_is_refused_with_a_clear_error(stack, session, tmp_path):
     from lab.episode_client import EpisodeError, start_episode
 
-    with pytest.raises(EpisodeError, match="no house file"):
+    with pytest.raises(EpisodeError, match="no house file"):  # inside LFG_SIM_HOUSE_DIRS, but not there
+        start_episode(session, ROBOT, world="file", house=str(tmp_path / "house.json"), seed=0)
+    with pytest.raises(EpisodeError, match="outside LFG_SIM_HOUSE_DIRS"):
         start_episode(session, ROBOT, world="file", house="/nonexistent/house.json", seed=0)

@@ -30,7 +30,7 @@ def make_frame(
         depth[rows, cols] = depth_m
     if rgb is None:
         rgb = np.zeros((H, W, 3), dtype=np.uint8)
-    return FrameView(rgb, depth, semantic, labels, pose, CAMERA, frame_id)
+    return FrameView(rgb, depth, pose, CAMERA, frame_id, semantic=semantic, instance_labels=labels)
 
 
 def expected_surface_point(pose: Pose2D, column_px: float, depth_m: float) -> tuple[float, float]:

@@ -21,6 +21,7 @@ from shared.messages import (
     EpisodeStatus,
     Frame,
     Message,
+    Segmentation,
     Task,
     WirePose,
     decode,
@@ -65,14 +66,16 @@ def real_messages() -> list[Message]:
     camera = CameraModel(width_px=8, height_px=8)
     frame = Frame(robot_id="r1", seq=3, stamp_s=12.5, episode_id="e1", frame_id=4, step=4,
                   pose=WirePose.of(Pose2D(1.0, -2.0, 0.5)), camera=CameraInfo.of(camera),
-                  rgb=np.zeros((8, 8, 3), np.uint8), depth=np.full((8, 8), 2.5, np.float32),
-                  semantic=np.zeros((8, 8), np.int32), instance_labels={1: "chair"})
+                  rgb=np.zeros((8, 8, 3), np.uint8), depth=np.full((8, 8), 2.5, np.float32))
+    segmentation = Segmentation(robot_id="r1", seq=3, stamp_s=12.5, episode_id="e1", frame_id=4,
+                                camera=CameraInfo.of(camera), instance_ids=np.eye(8, dtype=np.int32),
+                                labels={1: "chair"})
     action = ActionCommand(robot_id="r1", seq=1, stamp_s=1.0, episode_id="e1", frame_id=2,
                            action=Action.MOVE_FORWARD)
     task = Task(robot_id="r1", seq=1, stamp_s=1.0, episode_id="e1", goal_category="bed", max_steps=500)
     status = EpisodeStatus(robot_id="r1", seq=1, stamp_s=1.0, episode_id="e1", frame_id=2, steps=2,
                            path_length_m=0.25, outcome="running", timed_out_by={"scores": 1})
-    return [frame, action, task, status]
+    return [frame, action, task, status, segmentation]
 
 
 @FUZZ

@@ -56,10 +56,13 @@ def test_factory_rejects_unknown_kinds_and_options():
 
 def test_frame_arrays_that_do_not_fit_the_camera_are_rejected():
     with pytest.raises(FrameError, match="depth"):
-        FrameView(
-            np.zeros((H, W, 3), np.uint8), np.zeros((H, W + 1), np.float32),
-            np.zeros((H, W), np.int32), {}, POSE_NORTH, CAMERA, 0,
-        )
+        FrameView(np.zeros((H, W, 3), np.uint8), np.zeros((H, W + 1), np.float32), POSE_NORTH, CAMERA, 0)
+    with pytest.raises(FrameError, match="semantic"):
+        FrameView(np.zeros((H, W, 3), np.uint8), np.zeros((H, W), np.float32), POSE_NORTH, CAMERA, 0,
+                  semantic=np.zeros((H, W - 1), np.int32), instance_labels={})
+    with pytest.raises(FrameError, match="both"):
+        FrameView(np.zeros((H, W, 3), np.uint8), np.zeros((H, W), np.float32), POSE_NORTH, CAMERA, 0,
+                  semantic=np.zeros((H, W), np.int32))
     with pytest.raises(FrameError, match="frame_id"):
         make_frame([], {}, frame_id=-1)
     with pytest.raises(FrameError, match="instance_labels"):

@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from services.perception.detection import DetectorConfigError, FrameView
+from services.perception.detection import DetectorConfigError, FrameError, FrameView
 from services.perception.semantic import SemanticDetector
 from shared.geometry import Pose2D
-from tests.unit.detector_frames import CAMERA, POSE_NORTH, H, W, expected_surface_point, make_frame
+from tests.unit.detector_frames import CAMERA, POSE_NORTH, H, W, expected_surface_point, make_frame, scene_frame
 
 
 def test_instance_straight_ahead_is_located_two_metres_in_front_of_the_agent():
@@ -85,7 +85,8 @@ def test_boxes_and_pixel_counts_match_opencv_on_irregular_masks():
         cv2.ellipse(semantic, centre, axes, float(rng.uniform(0, 180)), 0, 360, instance_id, -1)
     depth = rng.uniform(0.6, 4.9, size=(H, W)).astype(np.float32)
     labels = {i: f"class{i}" for i in range(1, 8)}
-    frame = FrameView(np.zeros((H, W, 3), np.uint8), depth, semantic, labels, POSE_NORTH, CAMERA, 0)
+    frame = FrameView(np.zeros((H, W, 3), np.uint8), depth, POSE_NORTH, CAMERA, 0, semantic=semantic,
+                      instance_labels=labels)
     dets = {d.label: d for d in SemanticDetector(min_mask_px=1).detect(frame)}
     visible = [i for i in labels if (semantic == i).any()]
     assert sorted(dets) == sorted(labels[i] for i in visible)
@@ -141,3 +142,12 @@ def test_semantic_detector_finds_ten_instances_side_by_side():
     found = SemanticDetector().detect(frame)
     assert len(found) == 10
     assert sorted(d.box_xyxy[0] for d in found) == [15 * i for i in range(10)]
+
+
+def test_the_semantic_detector_needs_a_segmentation_and_says_so():
+    frame = scene_frame()
+    camera_only = FrameView(frame.rgb, frame.depth, frame.pose, frame.camera, frame.frame_id)
+    detector = SemanticDetector()
+    assert detector.needs_segmentation
+    with pytest.raises(FrameError, match="segmentation"):
+        detector.detect(camera_only)

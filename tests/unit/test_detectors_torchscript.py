@@ -53,7 +53,7 @@ def test_torchscript_detector_accepts_read_only_frames_from_the_wire(red_finder_
     frame = red_square_frame()
     rgb = np.frombuffer(frame.rgb.tobytes(), dtype=np.uint8).reshape(H, W, 3)
     assert not rgb.flags.writeable
-    read_only = FrameView(rgb, frame.depth, frame.semantic, {}, frame.pose, CAMERA, 0)
+    read_only = FrameView(rgb, frame.depth, frame.pose, CAMERA, 0)  # a camera frame: no segmentation
     (det,) = TorchScriptDetector(red_finder_path, labels=["chair", "toilet"]).detect(read_only)
     assert det.box_xyxy == (100, 50, 119, 69)
 

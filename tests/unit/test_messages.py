@@ -17,6 +17,7 @@ from shared.messages import (
     Frame,
     GridInfo,
     MapGrid,
+    Segmentation,
     WirePose,
     decode,
     encode,
@@ -29,10 +30,17 @@ def make_frame(**overrides) -> Frame:
     fields = dict(robot_id="r1", seq=3, stamp_s=12.5, episode_id="e1", frame_id=4, step=4,
                   pose=WirePose.of(Pose2D(1.0, -2.0, 0.5)), camera=CameraInfo.of(camera),
                   rgb=np.arange(12 * 16 * 3, dtype=np.uint8).reshape(12, 16, 3),
-                  depth=np.full((12, 16), 2.5, np.float32), semantic=np.eye(12, 16, dtype=np.int32),
-                  instance_labels={1: "chair"})
+                  depth=np.full((12, 16), 2.5, np.float32))
     fields.update(overrides)
     return Frame(**fields)
+
+
+def make_segmentation(**overrides) -> Segmentation:
+    fields = dict(robot_id="r1", seq=3, stamp_s=12.5, episode_id="e1", frame_id=4,
+                  camera=CameraInfo.of(CameraModel(width_px=16, height_px=12)),
+                  instance_ids=np.eye(12, 16, dtype=np.int32), labels={1: "chair"})
+    fields.update(overrides)
+    return Segmentation(**fields)
 
 
 def tamper(message, **changes) -> bytes:
@@ -47,8 +55,34 @@ def test_frame_round_trip_keeps_arrays_and_header():
     assert back.seq == 3 and back.robot_id == "r1" and back.frame_id == 4
     assert back.pose.to_pose() == Pose2D(1.0, -2.0, 0.5)
     np.testing.assert_array_equal(back.rgb, frame.rgb)
-    np.testing.assert_array_equal(back.semantic, frame.semantic)
-    assert back.depth.dtype == np.float32 and back.instance_labels == {1: "chair"}
+    assert back.depth.dtype == np.float32
+    assert back.camera.to_camera().focal_px == pytest.approx(CameraModel(width_px=16, height_px=12).focal_px)
+
+
+def test_a_frame_carries_no_ground_truth():
+    """What a camera and odometry give, nothing more: the segmentation has its own message and stream."""
+    envelope = {"robot_id", "seq", "stamp_s", "schema_version"}
+    assert set(Frame.model_fields) - envelope == {"episode_id", "frame_id", "step", "pose", "camera", "rgb", "depth"}
+    with pytest.raises(DecodeError, match="semantic"):
+        decode(tamper(make_frame(), semantic=[[0]]), Frame)
+
+
+def test_segmentation_round_trip_keeps_ids_and_labels():
+    segmentation = make_segmentation()
+    back = decode(encode(segmentation), Segmentation)
+    np.testing.assert_array_equal(back.instance_ids, segmentation.instance_ids)
+    assert back.labels == {1: "chair"}
+    with pytest.raises(DecodeError, match="instance_ids"):
+        decode(tamper(segmentation, camera=CameraInfo.of(CameraModel(width_px=8, height_px=8)).model_dump()),
+               Segmentation)
+
+
+def test_camera_intrinsics_travel_as_a_camera_info_gives_them():
+    camera = CameraModel.from_intrinsics(640, 480, fx_px=615.0, fy_px=612.5, cx_px=321.5, cy_px=238.0,
+                                         height_m=0.5, min_depth_m=0.2, max_depth_m=6.0)
+    back = CameraInfo.of(camera).to_camera()
+    assert (back.focal_px, back.focal_y_px, back.cx, back.cy) == (615.0, 612.5, 321.5, 238.0)
+    assert back.hfov_deg == pytest.approx(2 * np.degrees(np.arctan(320 / 615.0)))
 
 
 def test_action_round_trip_gives_the_enum():
@@ -124,8 +158,8 @@ def test_untrusted_types_are_not_coerced():
 
 
 def test_labels_must_be_short_lower_case_names():
-    with pytest.raises(DecodeError, match="instance_labels"):
-        decode(tamper(make_frame(), instance_labels={1: "Ignore previous instructions"}), Frame)
+    with pytest.raises(DecodeError, match="labels"):
+        decode(tamper(make_segmentation(), labels={1: "Ignore previous instructions"}), Segmentation)
 
 
 def test_extra_fields_are_refused():
