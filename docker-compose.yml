@@ -1,7 +1,8 @@
 # LFG-Nav services. Profiles:
 #   sim    - everything on one machine with the simulated robot (router, sim, perception, mapping, planner)
-#   robot  - the robot: router (TLS link for the laptop, ACL), perception, mapping, planner, sim as robot stand-in;
-#            each service logs in as its own Zenoh user (deploy/README.md: make the secrets first)
+#   robot  - the robot: router (TLS link for the laptop, ACL), zenoh-bridge-ros2dds and the ROS 2 bridge
+#            (services/ros2) for the robot's own drivers, perception, mapping, planner; each service logs in as
+#            its own Zenoh user (deploy/README.md: make the secrets first; docs/robot.md)
 #   laptop - the laptop: its own router linked to the robot's, and the LLM service
 # The LLM service also runs in the sim profile. LFG_LLM_BACKEND=openai with LFG_LLM_BASE_URL,
 # LFG_LLM_MODEL and LFG_LLM_API_KEY (from your shell or an .env file, never committed) uses a remote model.
@@ -33,7 +34,8 @@ services:
       - { source: ca, target: ca.pem }
       - { source: robot-key, target: robot-key.pem }
       - { source: robot-cert, target: robot-cert.pem }
-    ports: ["7448:7448"]
+    # 7447 on the robot's loopback only: for zenoh-bridge-ros2dds, which runs on the host's network
+    ports: ["127.0.0.1:7447:7447", "7448:7448"]
     networks: { default: { aliases: ["router"] } }
 
   router-laptop:
@@ -115,12 +117,41 @@ services:
     volumes: ["llm-cache:/cache"]
     ports: ["8104:8104"]
 
-  # the robot profile: the same services, each logged in to the robot's router as its own user
-  sim-robot:
-    <<: *sim
+  # the robot profile: the robot's own drivers (camera, odometry, base) reach the bus through
+  # zenoh-bridge-ros2dds, services/ros2 turns their topics into frames and actions into cmd_vel, and every
+  # service logs in to the robot's router as its own user (docs/robot.md)
+  ros2dds:
+    # not run here (no Docker engine on the project's machines): the tag follows the router's Zenoh version
+    image: ${LFG_ROS2DDS_IMAGE:-eclipse/zenoh-bridge-ros2dds:1.10.2}
     profiles: ["robot"]
-    environment: { <<: *sim-env, LFG_ZENOH_USER: sim, LFG_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password }
-    secrets: [{ source: sim-password, target: zenoh-password }]
+    restart: unless-stopped
+    network_mode: host  # DDS discovery needs the robot's own network; it reaches the router on 127.0.0.1:7447
+    command: ["-c", "/run/secrets/ros2dds.json5"]
+    environment: { ROS_DOMAIN_ID: "${ROS_DOMAIN_ID:-0}" }
+    secrets: [{ source: ros2dds-config, target: ros2dds.json5 }]
+
+  ros2:
+    <<: *service
+    profiles: ["robot"]
+    command: ["python", "-m", "services.ros2"]
+    environment:
+      <<: *env
+      LFG_ROS2_HTTP_PORT: "8106"
+      LFG_ZENOH_USER: ros2
+      LFG_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password
+      # your robot's topics and distribution (docs/robot.md, "Settings")
+      LFG_ROS2_DISTRO: ${LFG_ROS2_DISTRO:-jazzy}
+      LFG_ROS2_RGB_TOPIC: ${LFG_ROS2_RGB_TOPIC:-/camera/color/image_raw}
+      LFG_ROS2_DEPTH_TOPIC: ${LFG_ROS2_DEPTH_TOPIC:-/camera/depth/image_rect_raw}
+      LFG_ROS2_CAMERA_INFO_TOPIC: ${LFG_ROS2_CAMERA_INFO_TOPIC:-/camera/color/camera_info}
+      LFG_ROS2_ODOM_TOPIC: ${LFG_ROS2_ODOM_TOPIC:-/odom}
+      LFG_ROS2_CMD_VEL_TOPIC: ${LFG_ROS2_CMD_VEL_TOPIC:-/cmd_vel}
+      LFG_ROS2_CAMERA_HEIGHT_M: ${LFG_ROS2_CAMERA_HEIGHT_M:-0.88}
+      LFG_ROS2_MAX_LINEAR_MPS: ${LFG_ROS2_MAX_LINEAR_MPS:-0.25}
+      LFG_ROS2_MAX_ANGULAR_RPS: ${LFG_ROS2_MAX_ANGULAR_RPS:-0.6}
+      LFG_ROS2_OUTPUT: ${LFG_ROS2_OUTPUT:-actions}
+    secrets: [{ source: ros2-password, target: zenoh-password }]
+    ports: ["8106:8106"]
 
   perception-robot:
     <<: *perception
@@ -156,7 +187,8 @@ secrets:
   robot-cert: { file: ./deploy/secrets/robot-cert.pem }
   laptop-key: { file: ./deploy/secrets/laptop-key.pem }
   laptop-cert: { file: ./deploy/secrets/laptop-cert.pem }
-  sim-password: { file: ./deploy/secrets/sim-password }
+  ros2-password: { file: ./deploy/secrets/ros2-password }
+  ros2dds-config: { file: ./deploy/secrets/ros2dds.json5 }
   perception-password: { file: ./deploy/secrets/perception-password }
   mapping-password: { file: ./deploy/secrets/mapping-password }
   planner-password: { file: ./deploy/secrets/planner-password }

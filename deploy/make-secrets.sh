@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Makes the secrets the robot and laptop profiles read (docker-compose.yml, "secrets"): a CA, the robot's
 # and the laptop's TLS certificates, one random password per Zenoh user and the robot router's user
-# dictionary, and an .env line with the laptop's password. Nothing here is committed (deploy/secrets/ is ignored).
+# dictionary, an .env line with the laptop's password and zenoh-bridge-ros2dds's config with its login.
+# Nothing here is committed (deploy/secrets/ is ignored).
 #
 #   deploy/make-secrets.sh [OUT_DIR] [ROBOT_NAME ...]     (default: deploy/secrets robot.local)
 #
@@ -10,7 +11,7 @@ set -euo pipefail
 out="${1:-$(dirname "$0")/secrets}"
 shift || true
 names=("${@:-robot.local}")
-users=(sim perception mapping planner llm laptop operator console)
+users=(sim ros2 ros2dds perception mapping planner llm laptop operator console)
 mkdir -p "$out"
 umask 077
 
@@ -39,4 +40,13 @@ for user in "${users[@]}"; do
   printf '%s:%s\n' "$user" "$password" >> "$out/zenoh-users.txt"
 done
 printf 'LFG_ZENOH_LAPTOP_PASSWORD=%s\n' "$(cat "$out/laptop-password")" > "$out/laptop.env"
+# zenoh-bridge-ros2dds reads its login from its own config file: a client of the robot's router on loopback
+cat > "$out/ros2dds.json5" <<EOF
+{
+  "mode": "client",
+  "connect": { "endpoints": ["tcp/127.0.0.1:7447"] },
+  "scouting": { "multicast": { "enabled": false } },
+  "transport": { "auth": { "usrpwd": { "user": "ros2dds", "password": "$(cat "$out/ros2dds-password")" } } }
+}
+EOF
 echo "secrets in $out (robot certificate for: ${names[*]})"

@@ -80,7 +80,7 @@ def is_connected(session: zenoh.Session) -> bool:
 class Envelope:
     """What a Zenoh callback hands to the service loop: raw bytes, decoded later on the loop's thread."""
 
-    kind: str  # "sample", "query" or "call" (work handed back from a service's own worker thread)
+    kind: str  # "sample", "raw" (bytes outside our contracts), "query" or "call" (work handed back from a worker)
     key: str
     payload: bytes
     query: Any = None

@@ -14,10 +14,10 @@ from pydantic import BeforeValidator, Field, SecretStr, field_validator, model_v
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from shared.geometry import FORWARD_STEP_M, ROBOT_RADIUS_M, TURN_DEG, CameraModel
-from shared.keys import validate_chunk
+from shared.keys import KeyExprError, ros_topic, validate_chunk
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
-DEFAULT_PORTS = {"sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105}
+DEFAULT_PORTS = {"sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105, "ros2": 8106}
 # A service exits with this (EX_TEMPFAIL) when its REST port is taken: a stack that picked the port
 # itself may start it again on another
 EXIT_PORT_IN_USE = 75
@@ -133,6 +133,67 @@ class SimSettings(ServiceSettings):
         if self.episode_min_geodesic_m > self.episode_max_geodesic_m:
             raise ValueError(f"LFG_SIM_EPISODE_MIN_GEODESIC_M ({self.episode_min_geodesic_m}) exceeds "
                              f"LFG_SIM_EPISODE_MAX_GEODESIC_M ({self.episode_max_geodesic_m})")
+        return self
+
+
+class Ros2Settings(ServiceSettings):
+    """The bridge to a ROS 2 robot (docs/robot.md): its topics through zenoh-bridge-ros2dds (or rmw_zenoh),
+    discrete actions executed closed-loop on odometry as velocity commands."""
+
+    model_config = SettingsConfigDict(env_prefix="LFG_ROS2_", extra="ignore", frozen=True)
+
+    http_port: int = Field(DEFAULT_PORTS["ros2"], ge=0, le=65535)
+    distro: Literal["humble", "jazzy", "kilted"] = Field("jazzy", description="the robot's ROS 2 distribution: "
+                                                         "message layouts differ between them")
+    key_style: Literal["ros2dds", "rmw_zenoh"] = Field("ros2dds", description="ros2dds: zenoh-bridge-ros2dds "
+                                                       "keys (/ns/x -> ns/x); rmw_zenoh: domain/topic/type/hash")
+    namespace: str = Field("", description="ROS namespace put in front of relative topic names")
+    domain_id: int = Field(0, ge=0, le=232, description="rmw_zenoh keys: the ROS_DOMAIN_ID")
+    rgb_topic: str = "/camera/color/image_raw"
+    depth_topic: str = Field("/camera/depth/image_rect_raw", description="depth registered to the colour "
+                             "camera (same size and intrinsics): 16UC1 millimetres or 32FC1 metres")
+    camera_info_topic: str = "/camera/color/camera_info"
+    odom_topic: str = "/odom"
+    cmd_vel_topic: str = "/cmd_vel"
+    segmentation_topic: str = Field("", description="optional: instance ids (32SC1 or 16UC1) from a "
+                                    "segmentation node, for the semantic detector")
+    segmentation_labels_topic: str = Field("", description="std_msgs/String: JSON {id: label} of the ids")
+    goal_pose_topic: str = Field("/goal_pose", description="output goal_pose: the subgoal for Nav2")
+    map_topic: str = Field("/lfg_nav/map", description="the robot's map as nav_msgs/OccupancyGrid ('' off)")
+    markers_topic: str = Field("/lfg_nav/markers", description="frontiers, clusters and subgoal as a MarkerArray")
+    map_frame: str = Field("odom", description="the frame odometry is given in, which is LFG's world frame")
+    output: Literal["actions", "goal_pose"] = Field("actions", description="actions: drive cmd_vel closed-loop; "
+                                                    "goal_pose: hand the subgoal to Nav2")
+    camera_height_m: float = Field(0.88, gt=0, le=3, description="the camera's height above the floor")
+    min_depth_m: float = Field(0.3, ge=0)
+    max_depth_m: float = Field(5.0, gt=0, le=100)
+    frame_width_px: int = Field(320, ge=0, le=1280, description="frames are scaled to this width (0: as sent)")
+    sync_slop_s: float = Field(0.05, gt=0, le=1, description="colour, depth and odometry stamps this close match")
+    settle_s: float = Field(0.15, ge=0, le=5, description="a frame is taken this long after a motion ends")
+    forward_step_m: float = Field(FORWARD_STEP_M, gt=0, le=2)
+    turn_deg: float = Field(TURN_DEG, gt=0, le=180)
+    max_linear_mps: float = Field(0.25, gt=0, le=2)
+    max_angular_rps: float = Field(0.6, gt=0, le=6)
+    action_timeout_s: float = Field(6.0, gt=0, description="a motion not done by then is given up (blocked)")
+    action_deadline_s: float = Field(2.0, gt=0, description="no action this long after a frame: the robot "
+                                     "holds still and the frame is sent again")
+    odom_timeout_s: float = Field(0.5, gt=0, description="odometry silent this long: zero velocity")
+    control_rate_hz: float = Field(20.0, ge=5, le=100, description="velocity commands a second, zero when idle")
+    goal_pose_rate_hz: float = Field(2.0, gt=0, le=20, description="goal_pose output: frames a second")
+
+    def topics(self) -> dict[str, str]:
+        return {name: getattr(self, name) for name in type(self).model_fields if name.endswith("_topic")}
+
+    @model_validator(mode="after")
+    def _topics_are_ros_names(self) -> "Ros2Settings":
+        for name, topic in {**self.topics(), "namespace": self.namespace}.items():
+            if topic:
+                try:
+                    ros_topic(topic)
+                except KeyExprError as exc:
+                    raise ValueError(f"LFG_ROS2_{name.upper()}: {exc}") from None
+        if bool(self.segmentation_topic) != bool(self.segmentation_labels_topic):
+            raise ValueError("LFG_ROS2_SEGMENTATION_TOPIC and LFG_ROS2_SEGMENTATION_LABELS_TOPIC go together")
         return self
 
 

@@ -73,6 +73,16 @@ def validate_chunk(name: str, what: str) -> str:
     return name
 
 
+_ROS_TOPIC = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
+
+
+def ros_topic(topic: str) -> str:
+    """A ROS 2 topic name (absolute `/a/b` or relative `a/b`), as given; KeyExprError if it is not one."""
+    if not isinstance(topic, str) or not _ROS_TOPIC.match(topic):
+        raise KeyExprError(f"{topic!r} is not a ROS 2 topic name (letters, digits and _ between slashes)")
+    return topic
+
+
 def key_expr(robot: str, stream: Stream | str) -> str:
     """`lfg/<robot>/<stream>`; robot may be ANY_ROBOT to subscribe across a fleet."""
     if robot != ANY_ROBOT:

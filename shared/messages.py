@@ -337,31 +337,34 @@ class EpisodeStatus(Message):
 
 
 class EpisodeResult(Message):
-    """The simulator's verdict; only the sim sees the ground truth behind these numbers."""
+    """How an episode ended. The sim, which sees the ground truth, adds its verdict (success, SPL, soft SPL,
+    distance to goal); a real robot's bridge cannot know them and leaves them out."""
 
     kind: ClassVar[str] = "result"
     episode_id: EpisodeId
     house: str
     goal_category: Label
-    success: bool
-    spl: Fraction
-    soft_spl: Fraction
-    dtg_m: Annotated[float, Field(ge=0.0)]
-    geodesic_start_m: Annotated[float, Field(ge=0.0)]
+    success: bool | None
+    spl: Fraction | None
+    soft_spl: Fraction | None
+    dtg_m: Annotated[float, Field(ge=0.0)] | None
+    geodesic_start_m: Annotated[float, Field(ge=0.0)] | None
     steps: NonNegInt
     path_length_m: Annotated[float, Field(ge=0.0)]
     end_reason: Literal["stop", "max_steps", "aborted"]
 
 
 class EpisodeRequest(Message):
-    """Asks the sim to start an episode (a Zenoh query on `lfg/<robot>/sim/episode`)."""
+    """Asks the robot (the sim, or a real robot's bridge) to start an episode: a Zenoh query on
+    `lfg/<robot>/sim/episode`. The sim picks the goal from its episode; a real robot is told it."""
 
     kind: ClassVar[str] = "episode_request"
-    world: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_-]{0,31}$")]  # a row of the sim's world table
+    world: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_-]{0,31}$")]  # a row of the sim's world table, or "robot"
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)]
     house: Annotated[str, Field(max_length=4096)] | None = None
     episode_index: NonNegInt = 0
     max_steps: Annotated[int, Field(ge=1, le=100_000)] = 500
+    goal_category: Label | None = None
 
 
 class EpisodeStarted(Message):
@@ -369,7 +372,7 @@ class EpisodeStarted(Message):
     episode_id: EpisodeId
     house: str
     goal_category: Label
-    geodesic_start_m: Annotated[float, Field(ge=0.0)]
+    geodesic_start_m: Annotated[float, Field(ge=0.0)] | None  # None on a real robot: nobody knows it
 
 
 class LlmUsageQuery(Message):

@@ -87,6 +87,7 @@ class ServiceContext:
         self._inbox = inbox
         self._publishers: dict[tuple[str, Stream], Any] = {}  # zenoh.Publisher or zenoh.ext.AdvancedPublisher
         self._seq: dict[tuple[str, Stream], int] = {}  # per publisher: a gap in it is a lost message
+        self._raw_publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self.routers: list[APIRouter] = []
 
@@ -107,6 +108,24 @@ class ServiceContext:
                 recovery=zenoh.ext.RecoveryConfig(periodic_queries=RECOVERY_QUERY_PERIOD)))
         else:
             self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def subscribe_raw(self, key: str, handler: Callable[[bytes], None]) -> None:
+        """The bytes of a key outside our contracts (a ROS 2 robot's topics) reach `handler` on the loop
+        thread; decoding them, and refusing what does not decode, is the handler's work."""
+        route = _Route(None, handler)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._inbox.put(Envelope("raw", str(sample.key_expr), sample.payload.to_bytes(), route=route,
+                                     received_s=time.monotonic()))
+
+        self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        """Bytes on a key outside our contracts (velocity commands for a ROS 2 robot)."""
+        publisher = self._raw_publishers.get(key)
+        if publisher is None:
+            publisher = self._raw_publishers[key] = self.session.declare_publisher(key)
+        publisher.put(payload)
 
     def queryable(self, path: str, request_type: type[Message], handler: Callable[[Message], Message],
                   robot: str | None = None) -> None:
@@ -160,7 +179,7 @@ class ServiceContext:
         self.routers.append(router)
 
     def close(self) -> None:
-        for entity in self._declared + list(self._publishers.values()):
+        for entity in self._declared + list(self._publishers.values()) + list(self._raw_publishers.values()):
             try:
                 entity.undeclare()
             except zenoh.ZError:
@@ -356,6 +375,10 @@ class ServiceRunner:
             return
         if envelope.kind == "query":
             self._answer(envelope)
+            return
+        if envelope.kind == "raw":
+            self.metrics.received.labels(envelope.key).inc()
+            self._guarded(envelope.key, lambda: route.handler(envelope.payload))
             return
         stream = route.stream
         self.metrics.received.labels(stream.path).inc()

@@ -146,6 +146,10 @@ def _stack(bus: BusSettings, args: argparse.Namespace):
                  log_dir=Path(args.log_dir) if args.log_dir else None)
 
 
+def _rounded(value: float | None, digits: int) -> float | None:
+    return None if value is None else round(value, digits)  # a real robot's result has no verdict
+
+
 def _cmd_episode(args: argparse.Namespace) -> int:
     from lab.episode_client import EpisodeRecorder, run_episode
     from lab.stack import services_for
@@ -175,10 +179,10 @@ def _cmd_episode(args: argparse.Namespace) -> int:
     finally:
         stack.stop()
     line = {"method": args.method, "world": args.world, "house": result.house, "episode_id": result.episode_id,
-            "goal": result.goal_category, "success": result.success, "spl": round(result.spl, 4),
-            "soft_spl": round(result.soft_spl, 4), "dtg_m": round(result.dtg_m, 3), "steps": result.steps,
+            "goal": result.goal_category, "success": result.success, "spl": _rounded(result.spl, 4),
+            "soft_spl": _rounded(result.soft_spl, 4), "dtg_m": _rounded(result.dtg_m, 3), "steps": result.steps,
             "path_length_m": round(result.path_length_m, 3),
-            "geodesic_start_m": round(result.geodesic_start_m, 3), "end_reason": result.end_reason,
+            "geodesic_start_m": _rounded(result.geodesic_start_m, 3), "end_reason": result.end_reason,
             "seed": args.seed, "wall_s": round(wall_s, 2), **status}
     print(json.dumps(line), flush=True)
     return 0

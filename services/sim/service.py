@@ -151,6 +151,9 @@ class SimService(ServiceShell):
         return loaded
 
     def on_episode_request(self, request: EpisodeRequest) -> EpisodeStarted:
+        if request.goal_category is not None:
+            raise EpisodeRequestError("the sim's episodes choose their own goal: leave goal_category out (it is "
+                                      "for a real robot)")
         house_name, world, spec, base_id = self._episode_of(request)
         if self.episode is not None:
             self._finish("aborted")

@@ -6,7 +6,7 @@ import pytest
 import yaml
 import zenoh
 
-from lab.stack import ROBOT_SERVICES
+from lab.stack import BRIDGE_SERVICES
 from shared.config import DEFAULT_PORTS, ServiceSettings
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,10 +29,21 @@ def _known_env_names() -> set[str]:
     return names
 
 
+def _robot_profile(compose: dict) -> dict[str, dict]:
+    """The robot profile's services that run one of ours, by the service they run."""
+    return {service["command"][2].removeprefix("services."): service for service in compose["services"].values()
+            if service.get("profiles") == ["robot"] and service.get("command", [""])[0] == "python"}
+
+
 def test_every_service_folder_has_a_compose_service_that_runs_it(compose):
     for name in SERVICES:
         assert name in compose["services"], name
         assert compose["services"][name]["command"] == ["python", "-m", f"services.{name}"]
+
+
+def test_the_robot_profile_runs_the_bridge_instead_of_the_sim(compose):
+    assert set(_robot_profile(compose)) == set(SERVICES) - {"sim", "llm"}
+    assert "ros2dds" in compose["services"] and compose["services"]["ros2dds"]["profiles"] == ["robot"]
 
 
 def test_compose_ports_match_the_configured_defaults(compose):
@@ -47,12 +58,12 @@ def test_compose_sets_only_settings_that_exist(compose):
     known = _known_env_names()
     for name, service in compose["services"].items():
         for variable in service.get("environment", {}):
-            assert variable in known, f"{name}: {variable} is not a setting"
+            assert variable in known or not variable.startswith("LFG_"), f"{name}: {variable} is not a setting"
 
 
-def test_every_service_joins_the_sim_profile_with_a_router(compose):
+def test_every_service_but_the_bridge_joins_the_sim_profile_with_a_router(compose):
     in_sim = {n for n, s in compose["services"].items() if "sim" in s.get("profiles", [])}
-    assert set(SERVICES) <= in_sim
+    assert set(SERVICES) - set(BRIDGE_SERVICES) <= in_sim
     assert "router" in in_sim
 
 
@@ -85,7 +96,9 @@ def test_the_robot_router_denies_by_default_and_lets_only_the_planner_publish_ac
     acl = _acl()
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert _granted(acl, "put", "lfg/r1/cmd/action") == {"planner"}
-    assert _granted(acl, "put", "lfg/r1/sensors/frame") == {"sim"}
+    assert _granted(acl, "put", "lfg/r1/sensors/frame") == {"sim", "ros2"}
+    assert _granted(acl, "put", "cmd_vel") == {"ros2"}
+    assert _granted(acl, "put", "camera/color/image_raw") == {"ros2dds"}
     assert _granted(acl, "put", "lfg/r1/llm/scores") == {"llm", "laptop"}
     assert _granted(acl, "query", "lfg/r1/sim/episode") == {"laptop", "operator"}
 
@@ -97,9 +110,7 @@ def test_no_password_is_committed():
 
 def test_each_robot_service_logs_in_as_its_own_user_with_a_password_from_a_secret(compose):
     acl_users = {u for s in _acl()["subjects"] for u in s["usernames"]}
-    for name in ROBOT_SERVICES:
-        service = compose["services"][f"{name}-robot"]
-        assert service["profiles"] == ["robot"] and service["command"] == ["python", "-m", f"services.{name}"]
+    for name, service in _robot_profile(compose).items():
         env = service["environment"]
         assert env["LFG_ZENOH_USER"] == name and name in acl_users
         secret = service["secrets"][0]

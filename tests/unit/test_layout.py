@@ -12,7 +12,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("services", "shared", "lab")
-ROBOT_SIDE = ("perception", "mapping", "llm", "planner")
+ROBOT_SIDE = ("perception", "mapping", "llm", "planner", "ros2")
 SERVICES = sorted(p.parent.name for p in (REPO / "services").glob("*/__main__.py"))
 
 
