@@ -15,7 +15,7 @@ METHOD ?= lfg
 # lockstep: how long a step may wait for the scores of new clusters; 0 = never (the LLM runs behind)
 SCORES_WAIT_S ?= 0
 
-.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-check eval-report eval-random-seeds eval-random-seeds-report eval-curve eval-rules-curve up router sim perception mapping llm planner compose-check clean
+.PHONY: setup demo test test-slow bench bench-llm bench-llm-slots bench-eval eval eval-gibson eval-llm eval-check eval-report eval-random-seeds eval-random-seeds-report eval-curve eval-rules-curve up router sim perception mapping llm planner ros2 compose-check clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -185,7 +185,7 @@ up: $(STAMP)
 # Each service natively against a router started from Python (`make router` in another shell).
 router: $(STAMP)
 	$(PY) -m shared.router
-sim perception mapping llm planner: $(STAMP)
+sim perception mapping llm planner ros2: $(STAMP)
 	$(PY) -m services.$@
 
 compose-check: $(STAMP)

@@ -202,12 +202,14 @@ class Stack:
         self.stop()
 
 
-def services_for(method_name: str) -> tuple[str, ...]:
-    """The services a method needs: every robot service, plus the LLM service when it scores clusters."""
+def services_for(method_name: str, on_robot: bool = False) -> tuple[str, ...]:
+    """The services a method needs: every robot service (on a real robot the bridge in place of the sim), plus
+    the LLM service when it scores clusters."""
     from lab.methods import method
 
-    return ROBOT_SERVICES + (LAPTOP_SERVICES if method(method_name).variant else ())
+    robot = tuple(s for s in ROBOT_SERVICES if s != "sim") + BRIDGE_SERVICES if on_robot else ROBOT_SERVICES
+    return robot + (LAPTOP_SERVICES if method(method_name).variant else ())
 
 
 __all__ = ["Stack", "StackError", "BusUnavailable", "free_port", "free_endpoint", "alive_services",
-           "services_for", "ROBOT_SERVICES", "LAPTOP_SERVICES", "ALL_SERVICES"]
+           "services_for", "ROBOT_SERVICES", "LAPTOP_SERVICES", "ALL_SERVICES", "BRIDGE_SERVICES"]

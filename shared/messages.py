@@ -354,6 +354,9 @@ class EpisodeResult(Message):
     end_reason: Literal["stop", "max_steps", "aborted"]
 
 
+ROBOT_WORLD = "robot"  # the world an episode request names to run on a real robot (services/ros2)
+
+
 class EpisodeRequest(Message):
     """Asks the robot (the sim, or a real robot's bridge) to start an episode: a Zenoh query on
     `lfg/<robot>/sim/episode`. The sim picks the goal from its episode; a real robot is told it."""

@@ -16,6 +16,7 @@ from lab.methods import METHODS, method, scores_wait_env
 from services.planner.scoring import RULES
 from services.sim.worlds import WORLDS
 from shared.config import BusSettings, SimSettings
+from shared.messages import ROBOT_WORLD
 
 log = logging.getLogger("lfg")
 
@@ -65,7 +66,9 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
                    help="lockstep: how long a step may wait for the scores of new clusters (default 0)")
     p.add_argument("--rule", choices=list(RULES), default=None,
                    help="how the planner turns scores into h(f) (default LFG_PLANNER_RULE, paper)")
-    p.add_argument("--world", choices=list(WORLDS), default="procedural")
+    p.add_argument("--world", choices=[*WORLDS, ROBOT_WORLD], default="procedural",
+                   help=f"a simulated world, or {ROBOT_WORLD!r}: a real robot through services/ros2 (docs/robot.md)")
+    p.add_argument("--goal", default=None, help=f"--world {ROBOT_WORLD}: what to look for (e.g. chair)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--house", default=None, help="Gibson scene name or house file path")
     p.add_argument("--frame-size", default=None, help="WIDTHxHEIGHT, default 160x120")
@@ -119,8 +122,11 @@ def _episode_request(args: argparse.Namespace) -> dict[str, Any]:
         house = str(Path(house).resolve())
     if args.world == "gibson" and not house:
         raise SystemExit("--world gibson needs --house NAME (a Gibson scene, e.g. Allensville)")
-    return {"world": args.world, "seed": args.seed, "house": house, "episode_index": args.episode_index,
-            "max_steps": args.max_steps}
+    if (args.world == ROBOT_WORLD) != bool(args.goal):
+        raise SystemExit(f"--goal goes with --world {ROBOT_WORLD}, and only with it (the sim picks its own goals)")
+    request = {"world": args.world, "seed": args.seed, "house": house, "episode_index": args.episode_index,
+               "max_steps": args.max_steps}
+    return request | ({"goal_category": args.goal} if args.goal else {})
 
 
 def _stack_env(args: argparse.Namespace) -> dict[str, str]:
@@ -158,7 +164,7 @@ def _cmd_episode(args: argparse.Namespace) -> int:
     bus = BusSettings()
     stack = _stack(bus, args)
     try:
-        started = stack.ensure(services_for(args.method))
+        started = stack.ensure(services_for(args.method, on_robot=args.world == ROBOT_WORLD))
         if started:
             log.info("started", extra={"processes": started})
         session = open_session(bus.router_endpoints, timeout_s=30, extra_file=bus.zenoh_config_file,
@@ -196,7 +202,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
     bus = BusSettings()
     stack = _stack(bus, args)
-    services = services_for(args.method)
+    services = services_for(args.method, on_robot=args.world == ROBOT_WORLD)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

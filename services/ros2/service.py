@@ -28,6 +28,7 @@ from shared.config import Ros2Settings
 from shared.geometry import CameraModel, Pose2D
 from shared.keys import EPISODE_CONTROL, Stream
 from shared.messages import (
+    ROBOT_WORLD,
     ActionCommand,
     CameraInfo,
     Clusters,
@@ -66,7 +67,6 @@ from .sync import StampSync, SyncedFrame
 
 log = logging.getLogger(__name__)
 
-ROBOT_WORLD = "robot"  # the world an episode request names to run on the real robot
 SENT_FRAMES_KEPT = 16  # frames a late segmentation may still be matched with
 MAX_LABELS = 4096  # instance labels kept, the oldest forgotten first
 

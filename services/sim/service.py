@@ -90,6 +90,8 @@ class RunningEpisode:
     frame_sent_s: float = 0.0
     resends: int = 0
     pending_action: ActionCommand | None = None
+    last_action_s: float = 0.0  # realtime: when an action last came
+    halted: bool = False  # realtime: no action within the timeout, the robot holds still
     request: EpisodeRequest | None = None  # what started it: a restarted sim rebuilds the episode from it
 
 
@@ -113,6 +115,8 @@ class SimService(ServiceShell):
         self.steps_total = Counter("lfg_sim_steps_total", "Actions applied", ["action"], registry=r)
         self.ignored_actions = Counter("lfg_sim_ignored_actions_total", "Actions not applied", ["reason"], registry=r)
         self.resends_total = Counter("lfg_sim_frame_resends_total", "Lockstep frames sent again", registry=r)
+        self.halts_total = Counter("lfg_sim_halts_total", "Realtime: times no action came within the timeout "
+                                   "and the robot held still until one came", registry=r)
         self.episodes_total = Counter("lfg_sim_episodes_total", "Episodes ended", ["end_reason"], registry=r)
         self.render_seconds = Histogram("lfg_sim_render_seconds", "Render time per frame", registry=r)
         ctx.subscribe(Stream.ACTION, self.on_action)
@@ -193,7 +197,8 @@ class SimService(ServiceShell):
         self.episode = RunningEpisode(episode_id=episode_id, house=house_name, spec=spec, world=world,
                                       renderer=Renderer(world, self.camera), truth=truth,
                                       max_steps=request.max_steps, pose=pose,
-                                      geodesic_start_m=truth.geodesic_to_goal(pose), request=request)
+                                      geodesic_start_m=truth.geodesic_to_goal(pose), request=request,
+                                      last_action_s=time.monotonic())
         log.info("episode start", extra={"episode_id": episode_id, "goal": spec.object_category,
                                          "geodesic_start_m": round(self.episode.geodesic_start_m, 3)})
         self.ctx.publish(Stream.TASK, Task, episode_id=episode_id, goal_category=spec.object_category,
@@ -302,9 +307,15 @@ class SimService(ServiceShell):
         if ep is None:
             return
         if self.settings.mode == "realtime":
+            # an action moves the robot once: with none coming it stands still (a real base at zero velocity)
             if ep.pending_action is not None:
                 action, ep.pending_action = ep.pending_action.action, None
+                ep.last_action_s, ep.halted = now_s, False
                 self._apply(action)
+            elif not ep.halted and now_s - ep.last_action_s > self.settings.action_timeout_s:
+                ep.halted = True
+                self.halts_total.inc()
+                log.warning("no action came: the robot holds still", extra={"episode_id": ep.episode_id})
             if self.episode is ep:
                 ep.frame_id += 1
                 self._send_frame()
@@ -344,6 +355,7 @@ class SimService(ServiceShell):
             return {"running": False}
         return {"running": True, "episode_id": ep.episode_id, "house": ep.house, "goal": ep.spec.object_category,
                 "step": ep.step, "frame_id": ep.frame_id, "pose": WirePose.of(ep.pose).model_dump(),
+                "halted": ep.halted,
                 "path_length_m": round(ep.path_length_m, 3), "collisions": ep.collisions}
 
     def state(self) -> dict[str, Any]:
