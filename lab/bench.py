@@ -192,3 +192,33 @@ def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, 
     return {"bench": "llm_cost_embedded", "model": server.model_name, "n_samples": n_samples,
             "threshold_m": threshold_m, "slots": s.embedded_parallel, "concurrency": s.concurrency,
             "cache_prompt": s.embedded_cache_prompt, "max_tokens": s.max_tokens, "variants": rows}
+
+
+def run_detector_bench(sizes: list[tuple[int, int]], frames: int = 20, threads: int = 2) -> list[dict[str, Any]]:
+    """The ssd detector's time per frame at each size, on scikit-image's photographs resized to it (the network
+    itself always sees 300 x 300; resizing and locating boxes scale with the frame)."""
+    import cv2
+    import numpy as np
+    from skimage import data
+
+    from services.perception.detection import FrameView
+    from services.perception.ssd import SsdMobileNetDetector
+    from shared.geometry import CameraModel, Pose2D
+
+    detector = SsdMobileNetDetector(threads=threads)
+    photos = [data.astronaut(), data.chelsea(), data.coffee()]
+    lines = []
+    for width, height in sizes:
+        camera = CameraModel(width_px=width, height_px=height, min_depth_m=0.3, max_depth_m=10.0)
+        views = [FrameView(np.ascontiguousarray(cv2.resize(p, (width, height))), np.full((height, width), 2.0,
+                           np.float32), Pose2D(0.0, 0.0, 0.0), camera, 0) for p in photos]
+        detector.detect(views[0])  # the first call sets the network up
+        times = []
+        for k in tqdm(range(frames), desc=f"ssd {width}x{height}", file=sys.stderr):
+            started = time.perf_counter()
+            detector.detect(views[k % len(views)])
+            times.append(time.perf_counter() - started)
+        ms = 1000 * np.array(times)
+        lines.append({"detector": "ssd", "size": f"{width}x{height}", "threads": threads, "frames": frames,
+                      "ms_median": round(float(np.median(ms)), 1), "ms_p90": round(float(np.percentile(ms, 90)), 1)})
+    return lines

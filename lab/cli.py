@@ -32,6 +32,7 @@ SUBCOMMANDS = (
     evals.add_eval,
     evals.add_score_auc,
     benchmarks.add_bench_llm,
+    benchmarks.add_bench_detector,
 )
 
 

@@ -201,8 +201,12 @@ class PerceptionSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="LFG_PERCEPTION_", extra="ignore", frozen=True)
 
     http_port: int = Field(DEFAULT_PORTS["perception"], ge=0, le=65535)
-    detector: Literal["semantic", "torchscript"] = "semantic"
-    model_path: Path | None = None
+    detector: Literal["semantic", "ssd", "torchscript"] = Field(
+        "semantic", description="semantic: a segmentation's instances (the sim's, or a segmentation node's); "
+        "ssd: SSD-MobileNet-v2 COCO on the image; torchscript: a model of yours on the image")
+    model_path: OptionalPath = Field(None, description="torchscript: the model; ssd: a frozen graph .pb instead "
+                                     "of the packaged one")
+    model_config_path: OptionalPath = Field(None, description="ssd: the .pbtxt that goes with model_path")
     model_labels: str = Field("", description="comma-separated label of each class id of the TorchScript model")
     score_threshold: float = Field(0.5, ge=0, le=1)
     min_mask_px: int = Field(20, ge=1)

@@ -47,6 +47,23 @@ def add_llm_affinity(sub: Subparsers) -> None:
     p.set_defaults(fn=_cmd_llm_cache)
 
 
+def add_bench_detector(sub: Subparsers) -> None:
+    p = sub.add_parser("bench-detector", help="milliseconds a frame of the ssd detector on real photographs")
+    p.add_argument("--sizes", default="160x120,320x240,640x480", help="frame sizes WIDTHxHEIGHT")
+    p.add_argument("--frames", type=int, default=20, help="frames timed per size, after one to warm up")
+    p.add_argument("--threads", type=int, default=2)
+    p.set_defaults(fn=_cmd_bench_detector)
+
+
+def _cmd_bench_detector(args: argparse.Namespace) -> int:
+    from lab.bench import run_detector_bench
+
+    sizes = [tuple(int(v) for v in size.lower().split("x")) for size in args.sizes.split(",") if size]
+    for line in run_detector_bench(sizes, frames=args.frames, threads=args.threads):
+        print(json.dumps(line), flush=True)
+    return 0
+
+
 def add_bench_llm(sub: Subparsers) -> None:
     p = sub.add_parser("bench-llm", help="LLM benchmarks: planner latency vs LLM delay; cost per variant")
     p.add_argument("what", choices=["latency", "cost"])

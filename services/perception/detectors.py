@@ -1,6 +1,6 @@
 """Object detectors of the perception service: frame in, located object detections out.
 
-Pure core (no bus, no I/O besides loading a model file). Three detectors share one interface
+Pure core (no bus, no I/O besides loading a model file). Four detectors share one interface
 (docs/simulator.md, "Rendering"):
 
 - ``SemanticDetector`` reads the simulator's ground-truth instance channel, as the paper's
@@ -8,7 +8,9 @@ Pure core (no bus, no I/O besides loading a model file). Three detectors share o
   paper section 5);
 - ``NoisyDetector`` wraps any detector with missed detections, false labels and position jitter,
   so the heuristic can be tested under imperfect perception;
-- ``TorchScriptDetector`` runs a real model on the RGB image, as a robot would.
+- ``SsdMobileNetDetector`` runs SSD-MobileNet-v2 COCO on the RGB image (OpenCV DNN, weights from a
+  pinned package), for a real camera;
+- ``TorchScriptDetector`` runs a model of the user's on the RGB image, as a robot would.
 
 Each lives in its own module (``semantic.py``, ``noisy.py``, ``torchscript.py``) on the interface of
 ``detection.py``; this module is the table of detector kinds and the factory the service calls.
@@ -35,6 +37,7 @@ from services.perception.detection import (
 )
 from services.perception.noisy import NoisyDetector
 from services.perception.semantic import SemanticDetector
+from services.perception.ssd import SsdMobileNetDetector
 from services.perception.torchscript import TorchScriptDetector
 
 __all__ = [
@@ -48,6 +51,7 @@ __all__ = [
     "FrameView",
     "NoisyDetector",
     "SemanticDetector",
+    "SsdMobileNetDetector",
     "TorchScriptDetector",
     "build_detector",
 ]
@@ -64,6 +68,8 @@ class _DetectorKind:
 
 _KINDS: Mapping[str, _DetectorKind] = MappingProxyType({
     "semantic": _DetectorKind(SemanticDetector, frozenset({"min_mask_px", "max_detections"})),
+    "ssd": _DetectorKind(SsdMobileNetDetector,
+                         frozenset({"model_path", "config_path", "score_threshold", "threads"})),
     "torchscript": _DetectorKind(TorchScriptDetector, frozenset({"model_path", "labels", "score_threshold", "device"}),
                                  required=("model_path", "labels")),
 })
@@ -74,7 +80,7 @@ _NOISE_OPTIONS = frozenset(
 
 
 def build_detector(kind: str, noise: Mapping[str, Any] | None = None, **options: Any) -> Detector:
-    """Build a detector from settings: ``kind`` is "semantic" or "torchscript", ``options`` go to
+    """Build a detector from settings: ``kind`` is a row of the table, ``options`` go to
     its constructor, and a ``noise`` mapping (NoisyDetector's arguments except ``inner``) wraps it.
 
     Noise ``labels`` default to the TorchScript model's labels; ``seed`` defaults to 0.

@@ -34,6 +34,10 @@ def detector_from_settings(settings: PerceptionSettings) -> Detector:
             raise ValueError("LFG_PERCEPTION_MODEL_PATH is required for the torchscript detector")
         labels = [label.strip() for label in settings.model_labels.split(",") if label.strip()]
         options = {"model_path": settings.model_path, "labels": labels, "score_threshold": settings.score_threshold}
+    elif settings.detector == "ssd":  # the packaged weights unless the user names a model
+        options = {"score_threshold": settings.score_threshold}
+        if settings.model_path is not None:
+            options |= {"model_path": settings.model_path, "config_path": settings.model_config_path}
     else:
         options = {"min_mask_px": settings.min_mask_px}
     noisy = settings.noise_miss_prob or settings.noise_false_label_prob or settings.noise_jitter_m

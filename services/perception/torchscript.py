@@ -15,9 +15,7 @@ from services.perception.detection import (
     DetectorLoadError,
     DetectorOutputError,
     FrameView,
-    detection_sort_key,
-    locate_on_columns,
-    valid_depth,
+    locate_boxes,
 )
 
 
@@ -93,48 +91,7 @@ class TorchScriptDetector:
 
     def detect(self, frame: FrameView) -> list[DetectedObject]:
         boxes, label_ids, scores = self._run_model(frame.rgb)
-        camera = frame.camera
-        height, width = frame.depth.shape
-        keep = (
-            (scores >= self.score_threshold)
-            & (label_ids >= 0)
-            & (label_ids < len(self.labels))
-            & np.isfinite(boxes).all(axis=1)
-        )
-        # Continuous [x0, x1) bounds to inclusive pixel indices, clipped to the image.
-        x0 = np.clip(np.floor(boxes[:, 0]), 0, width - 1).astype(np.int64)
-        y0 = np.clip(np.floor(boxes[:, 1]), 0, height - 1).astype(np.int64)
-        x1 = np.clip(np.ceil(boxes[:, 2]) - 1, 0, width - 1).astype(np.int64)
-        y1 = np.clip(np.ceil(boxes[:, 3]) - 1, 0, height - 1).astype(np.int64)
-        keep &= (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1]) & (x1 >= x0) & (y1 >= y0)
-
-        depth = frame.depth
-        valid = valid_depth(depth, camera)
-        found: list[tuple[int, float]] = []
-        for i in np.flatnonzero(keep):
-            window = depth[y0[i] : y1[i] + 1, x0[i] : x1[i] + 1]
-            readings = window[valid[y0[i] : y1[i] + 1, x0[i] : x1[i] + 1]]
-            if readings.size:
-                found.append((int(i), float(np.median(readings))))
-        if not found:
-            return []
-        index = np.array([i for i, _ in found], dtype=np.int64)
-        median_depth = np.array([d for _, d in found])
-        x_m, y_m = locate_on_columns(camera, frame.pose, 0.5 * (x0[index] + x1[index]), median_depth)
-        detections = [
-            DetectedObject(
-                label=self.labels[int(label_ids[i])],
-                box_xyxy=(int(x0[i]), int(y0[i]), int(x1[i]), int(y1[i])),
-                mask_px=int((x1[i] - x0[i] + 1) * (y1[i] - y0[i] + 1)),
-                x_m=float(x_m[j]),
-                y_m=float(y_m[j]),
-                depth_m=float(median_depth[j]),
-                confidence=float(scores[i]),
-            )
-            for j, i in enumerate(index)
-        ]
-        detections.sort(key=detection_sort_key)
-        return detections
+        return locate_boxes(frame, boxes, label_ids, scores, self.labels, self.score_threshold)
 
 
 # The model's output contract (TorchScriptDetector's docstring), checked in a fixed order so that the first

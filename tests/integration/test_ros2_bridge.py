@@ -20,7 +20,7 @@ from services.sim.worlds import load_world
 from shared.bus import open_session
 from shared.geometry import CameraModel, Pose2D
 
-from .probes import state
+from .probes import metric, state
 
 pytestmark = pytest.mark.integration
 
@@ -38,10 +38,10 @@ def _episode():
     return world, spec, EpisodeTruth.build(world, spec.object_category, camera=camera)
 
 
-def _wait_for_inputs(stack: Stack, timeout_s: float = 30) -> None:
+def _wait_for_inputs(stack: Stack, timeout_s: float = 30, inputs: int = 6) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if len(state(stack, "ros2")["inputs_age_s"]) >= 6:
+        if len(state(stack, "ros2")["inputs_age_s"]) >= inputs:
             return
         time.sleep(0.2)
     raise AssertionError(f"the bridge did not hear the robot: {state(stack, 'ros2')}")
@@ -72,3 +72,29 @@ def test_a_realtime_episode_through_the_ros2_bridge_reaches_the_goal(tmp_path):
     assert result.end_reason == "stop"
     assert truth.is_success(final), f"stopped {truth.euclidean_to_goal(final):.2f} m from the goal"
     assert 'lfg_ros2_frames_total' in metrics
+
+
+@pytest.mark.timeout(300)
+def test_the_real_detector_runs_in_the_loop_on_the_robots_camera(tmp_path):
+    """Rendered frames are not photographs: here the ssd detector must run on every frame and publish, not
+    find the goal (tests/unit/test_detectors_ssd.py checks what it finds in photographs)."""
+    world, spec, _ = _episode()
+    env = {k: v for k, v in BRIDGE_ENV.items() if "SEGMENTATION" not in k} | {"LFG_PERCEPTION_DETECTOR": "ssd"}
+    with Stack.on_free_ports("ros2-ssd", log_dir=tmp_path, env=env) as stack:
+        stack.ensure(("perception", "mapping", "planner", "ros2"), timeout_s=90)
+        session = open_session([stack.router_endpoint], timeout_s=10)
+        robot = CdrRobot(session, world, Pose2D(spec.start[0], spec.start[1], spec.heading_rad), seed=SEED,
+                         segmentation=False).start()
+        try:
+            _wait_for_inputs(stack, inputs=4)
+            _, result, _ = run_episode(session, stack.robot_id, timeout_s=200, world="robot", seed=0,
+                                       goal_category=spec.object_category, max_steps=12)
+            perception = state(stack, "perception")
+            unanswered = metric(stack, "mapping", "lfg_mapping_frames_without_detections_total")
+        finally:
+            robot.stop()
+            session.close()
+    print(f"\nssd in the loop: {result.steps} steps ({result.end_reason}), {perception['frames']} frames detected, "
+          f"{perception['detect_ms_mean']} ms a frame, labels of the last: {perception['last']['labels']}")
+    assert perception["detector"] == "ssd" and perception["frames"] >= result.steps >= 1
+    assert unanswered == 0  # every frame's detections reached mapping in time
