@@ -11,14 +11,17 @@ from pathlib import Path
 import httpx
 import pytest
 
-from lab.episode_client import run_episode
+from lab.episode_client import run_episode, start_episode
 from lab.ros2_robot import CdrRobot
 from lab.stack import Stack
+from services.ros2.codec import MARKER_ARRAY, OCCUPANCY_GRID, POSE_STAMPED
 from services.sim.episodes import EpisodeTruth, generate_episode
 from services.sim.service import episode_seed
 from services.sim.worlds import load_world
 from shared.bus import open_session
 from shared.geometry import CameraModel, Pose2D
+from shared.keys import Stream, key_expr
+from shared.messages import Subgoal, decode
 
 from .probes import metric, state
 
@@ -54,6 +57,9 @@ def test_a_realtime_episode_through_the_ros2_bridge_reaches_the_goal(tmp_path):
         stack.ensure(("perception", "mapping", "planner", "ros2"), timeout_s=90)
         session = open_session([stack.router_endpoint], timeout_s=10)
         robot = CdrRobot(session, world, Pose2D(spec.start[0], spec.start[1], spec.heading_rad), seed=SEED).start()
+        shown: dict[str, list[bytes]] = {"lfg_nav/map": [], "lfg_nav/markers": []}  # what RViz would draw
+        viewers = [session.declare_subscriber(key, lambda sample, key=key: shown[key].append(sample.payload.to_bytes()))
+                   for key in shown]
         try:
             _wait_for_inputs(stack)
             wall = time.monotonic()
@@ -62,9 +68,16 @@ def test_a_realtime_episode_through_the_ros2_bridge_reaches_the_goal(tmp_path):
             wall_s = time.monotonic() - wall
             metrics = httpx.get(f"http://127.0.0.1:{stack.http_ports['ros2']}/metrics", timeout=5).text
         finally:
+            for viewer in viewers:
+                viewer.undeclare()
             robot.stop()
             session.close()
     final = robot.pose
+    grid = robot.codec.decode(shown["lfg_nav/map"][-1], OCCUPANCY_GRID)
+    markers = robot.codec.decode(shown["lfg_nav/markers"][-1], MARKER_ARRAY).markers
+    print(f"RViz: {len(shown['lfg_nav/map'])} maps (last {grid.info.width}x{grid.info.height} cells, "
+          f"{int((grid.data == 0).sum())} free), {len(shown['lfg_nav/markers'])} marker arrays (last: "
+          f"{sorted({m.ns for m in markers})})")
     print(f"\nCDR robot, goal {spec.object_category}: {result.end_reason} after {result.steps} steps, "
           f"{result.path_length_m:.2f} m in {wall_s:.0f} s; distance to the goal "
           f"{truth.euclidean_to_goal(final):.2f} m, {robot.collisions} wall contacts")
@@ -72,6 +85,8 @@ def test_a_realtime_episode_through_the_ros2_bridge_reaches_the_goal(tmp_path):
     assert result.end_reason == "stop"
     assert truth.is_success(final), f"stopped {truth.euclidean_to_goal(final):.2f} m from the goal"
     assert 'lfg_ros2_frames_total' in metrics
+    assert len(shown["lfg_nav/map"]) >= result.steps // 2 and (grid.data == 0).sum() > 100
+    assert {"frontiers", "clusters"} & {m.ns for m in markers} and len(shown["lfg_nav/markers"]) >= result.steps // 2
 
 
 @pytest.mark.timeout(300)
@@ -98,3 +113,38 @@ def test_the_real_detector_runs_in_the_loop_on_the_robots_camera(tmp_path):
           f"{perception['detect_ms_mean']} ms a frame, labels of the last: {perception['last']['labels']}")
     assert perception["detector"] == "ssd" and perception["frames"] >= result.steps >= 1
     assert unanswered == 0  # every frame's detections reached mapping in time
+
+
+@pytest.mark.timeout(200)
+def test_with_nav2_output_the_subgoal_goes_out_as_goal_pose_and_the_bridge_does_not_drive(tmp_path):
+    world, spec, _ = _episode()
+    env = BRIDGE_ENV | {"LFG_ROS2_OUTPUT": "goal_pose"}
+    with Stack.on_free_ports("ros2-nav2", log_dir=tmp_path, env=env) as stack:
+        stack.ensure(("perception", "mapping", "planner", "ros2"), timeout_s=90)
+        session = open_session([stack.router_endpoint], timeout_s=10)
+        robot = CdrRobot(session, world, Pose2D(spec.start[0], spec.start[1], spec.heading_rad), seed=SEED).start()
+        goals: list[bytes] = []
+        subgoals: list[bytes] = []
+        viewers = [session.declare_subscriber("goal_pose", lambda s: goals.append(s.payload.to_bytes())),
+                   session.declare_subscriber(key_expr(stack.robot_id, Stream.SUBGOAL),
+                                              lambda s: subgoals.append(s.payload.to_bytes()))]
+        try:
+            _wait_for_inputs(stack)
+            start_episode(session, stack.robot_id, world="robot", seed=0, goal_category=spec.object_category,
+                          max_steps=100)
+            deadline = time.monotonic() + 60
+            while not goals and time.monotonic() < deadline:
+                time.sleep(0.2)
+            time.sleep(1.0)
+            commands = robot.commands.since(0.0)
+        finally:
+            for viewer in viewers:
+                viewer.undeclare()
+            robot.stop()
+            session.close()
+    goal = robot.codec.decode(goals[-1], POSE_STAMPED)
+    targets = {(s.target_x_m, s.target_y_m) for s in (decode(p, Subgoal) for p in subgoals)}
+    print(f"\nNav2 output: {len(goals)} goal poses from {len(subgoals)} subgoals; last at "
+          f"({goal.pose.position.x:.2f}, {goal.pose.position.y:.2f}) in {goal.header.frame_id}")
+    assert goal.header.frame_id == "odom" and (goal.pose.position.x, goal.pose.position.y) in targets
+    assert commands and all(linear == angular == 0.0 for _, linear, angular in commands)
