@@ -3,10 +3,11 @@ segmentations out; actions in, velocity commands out (docs/robot.md).
 
 One decision at a time, as in the sim's lockstep but on a robot that moves in its own time: once a
 motion has ended and the robot has settled, the bridge sends one frame taken after it and waits for the
-action that answers that frame. The action runs closed-loop on odometry (motion.py) while velocity
-commands go out at the control rate, zero whenever nothing runs. No answer within the action deadline:
-the robot holds still (counted as a halt) and a fresh frame goes out, so a planner started again takes
-the episode up. STOP, the step limit, a new episode request and lost odometry stop the robot at once.
+action that answers that frame. The action runs closed-loop on odometry (motion.py); velocity commands
+go out at the control rate while an episode runs, zero whenever no motion does. No answer within the
+action deadline: the robot holds still (counted as a halt) and a fresh frame goes out, so a planner
+started again takes the episode up. STOP, the step limit, a new episode request and lost odometry stop
+the robot at once.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ log = logging.getLogger(__name__)
 
 SENT_FRAMES_KEPT = 16  # frames a late segmentation may still be matched with
 MAX_LABELS = 4096  # instance labels kept, the oldest forgotten first
+STOP_BURST_S = 1.0  # zero velocity goes on this long after an episode ends
 
 
 class RobotEpisodeError(DecodeError):
@@ -122,6 +124,7 @@ class Ros2Bridge(ServiceShell):
         self.last_odom_s = -math.inf
         self.last_pose: Pose2D | None = None
         self.velocity = (0.0, 0.0)
+        self.ended_s = -math.inf
         self.last_goal_pose: tuple[float, float] | None = None
         self.view: dict[str, Any] = {"frontiers": None, "clusters": None, "scores": {}}
         self.seen_s: dict[str, float] = {}
@@ -239,6 +242,7 @@ class Ros2Bridge(ServiceShell):
         ep, self.episode = self.episode, None
         self.executor.cancel()
         self._send_velocity(0.0, 0.0)
+        self.ended_s = time.monotonic()
         log.info("episode end", extra={"episode_id": ep.episode_id, "end_reason": end_reason, "steps": ep.step})
         self.ctx.publish(Stream.RESULT, EpisodeResult, episode_id=ep.episode_id, house=ROBOT_WORLD,
                          goal_category=ep.goal, success=None, spl=None, soft_spl=None, dtg_m=None,
@@ -294,7 +298,10 @@ class Ros2Bridge(ServiceShell):
                 linear, angular, outcome = self.executor.command(self.last_pose, now_s)
             if outcome is not None and ep is not None:
                 self._motion_ended(ep, action, outcome)
-        self._send_velocity(linear, angular)
+        # zero keeps going out while an episode runs, and for a moment after it; between episodes the bridge
+        # is silent, so it never fights a joystick or another controller on cmd_vel
+        if self.episode is not None or now_s - self.ended_s < STOP_BURST_S:
+            self._send_velocity(linear, angular)
         if self.episode is not None and not self.executor.busy:
             self._next_frame(self.episode, now_s)
 

@@ -66,6 +66,9 @@ def test_a_realtime_episode_through_the_ros2_bridge_reaches_the_goal(tmp_path):
             started, result, status = run_episode(session, stack.robot_id, timeout_s=330, world="robot", seed=0,
                                                   goal_category=spec.object_category, max_steps=300)
             wall_s = time.monotonic() - wall
+            ended = time.monotonic()
+            time.sleep(2.0)
+            after_end = robot.commands.since(ended)  # zero for a moment, then silence (no fight with a joystick)
             metrics = httpx.get(f"http://127.0.0.1:{stack.http_ports['ros2']}/metrics", timeout=5).text
         finally:
             for viewer in viewers:
@@ -85,6 +88,7 @@ def test_a_realtime_episode_through_the_ros2_bridge_reaches_the_goal(tmp_path):
     assert result.end_reason == "stop"
     assert truth.is_success(final), f"stopped {truth.euclidean_to_goal(final):.2f} m from the goal"
     assert 'lfg_ros2_frames_total' in metrics
+    assert after_end and all(c[1] == c[2] == 0.0 for c in after_end) and max(c[0] for c in after_end) < ended + 1.5
     assert len(shown["lfg_nav/map"]) >= result.steps // 2 and (grid.data == 0).sum() > 100
     assert {"frontiers", "clusters"} & {m.ns for m in markers} and len(shown["lfg_nav/markers"]) >= result.steps // 2
 
