@@ -5,12 +5,11 @@ control rate, and a planner started again drives the episode on."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
 
-from lab.episode_client import run_episode, start_episode
+from lab.episode_client import start_episode
 from lab.ros2_robot import CdrRobot
 from lab.stack import ROBOT_SERVICES, Stack
 from shared.bus import open_session
@@ -46,9 +45,7 @@ def test_the_realtime_sim_holds_still_without_a_planner_and_goes_on_with_a_new_o
     with Stack.on_free_ports("safe-sim", log_dir=tmp_path, env=env) as stack:
         stack.ensure(ROBOT_SERVICES, timeout_s=90)
         session = open_session([stack.router_endpoint], timeout_s=10)
-        runner = threading.Thread(target=lambda: run_episode(session, stack.robot_id, timeout_s=200,
-                                                             world="procedural", seed=3, max_steps=400), daemon=True)
-        runner.start()
+        start_episode(session, stack.robot_id, world="procedural", seed=3, max_steps=400)
         _wait(lambda: state(stack, "sim")["episode"].get("step", 0) >= 10, 60, "the episode did not start")
         killed = _kill(stack, "planner")
         time.sleep(ACTION_TIMEOUT_S + 0.5)

@@ -148,7 +148,7 @@ INPUTS = [Stream.FRAME, Stream.SEGMENTATION, Stream.TASK, Stream.DETECTIONS, Str
 
 
 def test_malformed_messages_on_every_input_topic_do_not_stop_an_episode(stack, session):
-    rejected_before = {s: metric(stack, s, "lfg_messages_rejected_total") for s in stack.http_ports}
+    rejected_before = {s: metric(stack, s, "lfg_messages_rejected_total") for s in ALL_SERVICES}
     stop = threading.Event()
 
     def flood() -> None:
@@ -167,7 +167,7 @@ def test_malformed_messages_on_every_input_topic_do_not_stop_an_episode(stack, s
         stop.set()
         flooder.join(timeout=10)
     assert result.end_reason in ("stop", "max_steps") and result.steps > 0
-    for service in stack.http_ports:
+    for service in ALL_SERVICES:
         assert metric(stack, service, "lfg_messages_rejected_total") > rejected_before[service], service
         assert httpx.get(f"http://127.0.0.1:{stack.http_ports[service]}/healthz", timeout=5).status_code == 200
 
