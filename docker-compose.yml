@@ -117,6 +117,17 @@ services:
     volumes: ["llm-cache:/cache"]
     ports: ["8104:8104"]
 
+  # the live page that shows what a robot thinks (docs/console.md), where a person watches from
+  console:
+    <<: *service
+    profiles: ["sim", "laptop"]
+    command: ["python", "-m", "services.console"]
+    environment:
+      <<: *env
+      LFG_CONSOLE_HTTP_PORT: "8100"
+      LFG_CONSOLE_ROBOTS: ${LFG_CONSOLE_ROBOTS:-*}
+    ports: ["8100:8100"]
+
   # the robot profile: the robot's own drivers (camera, odometry, base) reach the bus through
   # zenoh-bridge-ros2dds, services/ros2 turns their topics into frames and actions into cmd_vel, and every
   # service logs in to the robot's router as its own user (docs/robot.md)

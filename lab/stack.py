@@ -24,6 +24,7 @@ ROBOT_SERVICES = ("sim", "perception", "mapping", "planner")
 LAPTOP_SERVICES = ("llm",)
 ALL_SERVICES = ROBOT_SERVICES + LAPTOP_SERVICES
 BRIDGE_SERVICES = ("ros2",)  # in place of the sim on a real robot
+CONSOLE = "console"  # the live page, wherever a person watches from
 PORT_RETRIES = 3  # restarts, per start-up, of the router and of the services whose free port was taken
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -87,8 +88,8 @@ class Stack:
     def on_free_ports(cls, robot_id: str, **kwargs) -> "Stack":
         """A stack on free loopback ports, so it cannot collide with one already running (tests, bench)."""
         return cls(robot_id=robot_id, router_endpoint=free_endpoint(),
-                   http_ports={name: free_port() for name in ALL_SERVICES + BRIDGE_SERVICES}, own_ports=True,
-                   **kwargs)
+                   http_ports={name: free_port() for name in (*ALL_SERVICES, *BRIDGE_SERVICES, CONSOLE)},
+                   own_ports=True, **kwargs)
 
     def _child_env(self, service: str | None = None) -> dict[str, str]:
         env = dict(os.environ)
@@ -212,4 +213,4 @@ def services_for(method_name: str, on_robot: bool = False) -> tuple[str, ...]:
 
 
 __all__ = ["Stack", "StackError", "BusUnavailable", "free_port", "free_endpoint", "alive_services",
-           "services_for", "ROBOT_SERVICES", "LAPTOP_SERVICES", "ALL_SERVICES", "BRIDGE_SERVICES"]
+           "services_for", "ROBOT_SERVICES", "LAPTOP_SERVICES", "ALL_SERVICES", "BRIDGE_SERVICES", "CONSOLE"]

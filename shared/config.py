@@ -17,7 +17,8 @@ from shared.geometry import FORWARD_STEP_M, ROBOT_RADIUS_M, TURN_DEG, CameraMode
 from shared.keys import KeyExprError, ros_topic, validate_chunk
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
-DEFAULT_PORTS = {"sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105, "ros2": 8106}
+DEFAULT_PORTS = {"console": 8100, "sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105,
+                 "ros2": 8106}
 # A service exits with this (EX_TEMPFAIL) when its REST port is taken: a stack that picked the port
 # itself may start it again on another
 EXIT_PORT_IN_USE = 75
@@ -134,6 +135,22 @@ class SimSettings(ServiceSettings):
             raise ValueError(f"LFG_SIM_EPISODE_MIN_GEODESIC_M ({self.episode_min_geodesic_m}) exceeds "
                              f"LFG_SIM_EPISODE_MAX_GEODESIC_M ({self.episode_max_geodesic_m})")
         return self
+
+
+class ConsoleSettings(ServiceSettings):
+    """The live console (docs/console.md): a page that shows what a robot thinks while it searches."""
+
+    model_config = SettingsConfigDict(env_prefix="LFG_CONSOLE_", extra="ignore", frozen=True)
+
+    http_port: int = Field(DEFAULT_PORTS["console"], ge=0, le=65535)
+    robots: str = Field("*", description="the robot to watch, or * for every robot on the bus")
+    max_rate_hz: float = Field(10.0, gt=0, le=60, description="updates a second sent to each page, at most")
+    camera: bool = Field(True, description="show the camera image (the console then receives every frame)")
+
+    @field_validator("robots")
+    @classmethod
+    def _robot_or_any(cls, value: str) -> str:
+        return value if value == "*" else validate_chunk(value, "LFG_CONSOLE_ROBOTS")
 
 
 class Ros2Settings(ServiceSettings):

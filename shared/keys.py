@@ -98,8 +98,8 @@ def liveliness_key(robot: str, service: str) -> str:
 
 
 def liveliness_pattern(robot: str) -> str:
-    """Matches the liveliness token of every service of a robot."""
-    return f"{KEY_ROOT}/{validate_chunk(robot, 'robot id')}/alive/*"
+    """Matches the liveliness token of every service of a robot (of every robot: ANY_ROBOT)."""
+    return f"{KEY_ROOT}/{robot if robot == ANY_ROBOT else validate_chunk(robot, 'robot id')}/alive/*"
 
 
 def robot_of(key: str) -> str:

@@ -302,6 +302,11 @@ class ActionCommand(Message):
 Mode = Literal["explore", "goal", "recover", "done"]
 
 
+class FrontierH(WireModel):
+    id: NonNegInt
+    h: float  # h(f) of the frontier, as the planner ranked it
+
+
 class Subgoal(Message):
     kind: ClassVar[str] = "subgoal"
     episode_id: EpisodeId
@@ -312,6 +317,7 @@ class Subgoal(Message):
     frontier_id: NonNegInt | None
     h: float | None
     frontier_count: NonNegInt
+    frontier_h: Annotated[list[FrontierH], Field(max_length=1024)] = []  # every reachable frontier's h(f)
 
 
 TimeoutKind = Literal["scores", "inputs", "detections"]

@@ -91,8 +91,10 @@ class ServiceContext:
         self._declared: list[Any] = []
         self.routers: list[APIRouter] = []
 
-    def subscribe(self, stream: Stream, handler: Callable[[Message], None], robot: str | None = None) -> None:
-        """Decoded, validated messages of `stream` reach `handler` on the service's loop thread."""
+    def subscribe(self, stream: Stream, handler: Callable[[Message], None], robot: str | None = None,
+                  recovered: bool = True) -> None:
+        """Decoded, validated messages of `stream` reach `handler` on the service's loop thread. A watcher that
+        needs only what is live (the console) passes recovered=False: it never asks the caches for more."""
         key = key_expr(robot or self.robot_id, stream)
         route = _Route(stream, handler)
 
@@ -101,7 +103,7 @@ class ServiceContext:
                                      route=route, received_s=time.monotonic()))
 
         spec = stream.value
-        if spec.cache:
+        if spec.cache and recovered:
             history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1) if spec.latched else None
             self._declared.append(zenoh.ext.declare_advanced_subscriber(
                 self.session, key, on_sample, history=history,

@@ -49,6 +49,7 @@ def add_episode(sub: Subparsers) -> None:
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--timeout-s", type=float, default=900.0)
     p.add_argument("--plot", default=None, help="draw the robot's final map and trajectory to this PNG")
+    p.add_argument("--console", action="store_true", help="also start the live console and print its URL")
     p.set_defaults(fn=_cmd_episode)
 
 
@@ -152,19 +153,26 @@ def _stack(bus: BusSettings, args: argparse.Namespace):
                  log_dir=Path(args.log_dir) if args.log_dir else None)
 
 
+def _console_url(bus: BusSettings, stack) -> str:
+    return f"http://{bus.http_host}:{stack.http_ports['console']}/?robot={bus.robot_id}"
+
+
 def _rounded(value: float | None, digits: int) -> float | None:
     return None if value is None else round(value, digits)  # a real robot's result has no verdict
 
 
 def _cmd_episode(args: argparse.Namespace) -> int:
     from lab.episode_client import EpisodeRecorder, run_episode
-    from lab.stack import services_for
+    from lab.stack import CONSOLE, services_for
     from shared.bus import open_session
 
     bus = BusSettings()
     stack = _stack(bus, args)
     try:
-        started = stack.ensure(services_for(args.method, on_robot=args.world == ROBOT_WORLD))
+        services = services_for(args.method, on_robot=args.world == ROBOT_WORLD)
+        started = stack.ensure(services + ((CONSOLE,) if args.console else ()))
+        if args.console:
+            print(f"console: {_console_url(bus, stack)}", file=sys.stderr, flush=True)
         if started:
             log.info("started", extra={"processes": started})
         session = open_session(bus.router_endpoints, timeout_s=30, extra_file=bus.zenoh_config_file,
@@ -198,11 +206,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from lab.stack import services_for
+    from lab.stack import CONSOLE, services_for
 
     bus = BusSettings()
     stack = _stack(bus, args)
-    services = services_for(args.method, on_robot=args.world == ROBOT_WORLD)
+    services = services_for(args.method, on_robot=args.world == ROBOT_WORLD) + (CONSOLE,)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -212,6 +220,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         for service in services:
             print(f"{service:<11} http://{bus.http_host}:{stack.http_ports[service]}  (/healthz /state /metrics)",
                   flush=True)
+        print(f"console: {_console_url(bus, stack)}", flush=True)
         print("all services up; Ctrl-C stops them", flush=True)
         while not stop.is_set():
             for name, proc in list(stack.processes.items()):

@@ -33,13 +33,14 @@ from services.planner.step import StepInputs
 from shared.actions import Action
 from shared.config import PlannerSettings
 from shared.geometry import GridSpec, Pose2D
-from shared.messages import Frontiers
+from shared.messages import FrontierH, Frontiers
 
 UNREACHABLE_GOAL_GIVE_UP_STEPS = 25
 ESCAPE_AFTER_STUCK_STEPS = 3
 # With the goal in the map, one blocked step starts the escape: the patch it leaves can close the last metre
 # to the goal and send the robot round the house, while a turn of 30 deg usually clears what blocked it.
 GOAL_ESCAPE_AFTER_STUCK_STEPS = 1
+MAX_FRONTIERS_LISTED = 1024  # frontiers whose h(f) a subgoal lists (what a Subgoal message holds)
 
 
 @dataclass(frozen=True)
@@ -198,6 +199,8 @@ class Decider:
         note_drawing_cluster(memory, choice, scores.centers)
         frontier = frontiers.frontiers[choice.index]
         subgoal = {**idle, "mode": "explore", "frontier_id": frontier.id, "h": float(choice.h[choice.index]),
+                   "frontier_h": [FrontierH(id=f.id, h=float(h)) for f, h in zip(frontiers.frontiers, choice.h)
+                                  if np.isfinite(h)][:MAX_FRONTIERS_LISTED],
                    **target_xy(fields.spec, choice.target_cell)}
         action = follow(field, fields.spec, fields.pose, choice.target_cell, self.params.lookahead_m,
                         self.params.turn_threshold_deg)

@@ -42,7 +42,7 @@ def test_every_service_folder_has_a_compose_service_that_runs_it(compose):
 
 
 def test_the_robot_profile_runs_the_bridge_instead_of_the_sim(compose):
-    assert set(_robot_profile(compose)) == set(SERVICES) - {"sim", "llm"}
+    assert set(_robot_profile(compose)) == set(SERVICES) - {"sim", "llm", "console"}
     assert "ros2dds" in compose["services"] and compose["services"]["ros2dds"]["profiles"] == ["robot"]
 
 
@@ -63,7 +63,7 @@ def test_compose_sets_only_settings_that_exist(compose):
 
 def test_every_service_but_the_bridge_joins_the_sim_profile_with_a_router(compose):
     in_sim = {n for n, s in compose["services"].items() if "sim" in s.get("profiles", [])}
-    assert set(SERVICES) - set(BRIDGE_SERVICES) <= in_sim
+    assert set(SERVICES) - set(BRIDGE_SERVICES) <= in_sim  # the console too: one machine shows its search
     assert "router" in in_sim
 
 
