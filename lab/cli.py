@@ -19,6 +19,7 @@ SUBCOMMANDS = (
     gibson.add_gibson,
     episodes.add_episode,
     episodes.add_up,
+    episodes.add_replay,
     benchmarks.add_bench,
     evals.add_eval_speed,
     benchmarks.add_llm_bias,

@@ -50,7 +50,59 @@ def add_episode(sub: Subparsers) -> None:
     p.add_argument("--timeout-s", type=float, default=900.0)
     p.add_argument("--plot", default=None, help="draw the robot's final map and trajectory to this PNG")
     p.add_argument("--console", action="store_true", help="also start the live console and print its URL")
+    p.add_argument("--record", action="append", default=[], metavar="PATH",
+                   help="write the episode to PATH.rrd (rerun) or PATH.mcap (Foxglove, ros2 bag; lfg replay "
+                        "plays it back); may be given twice. Needs pip install .[viz]")
     p.set_defaults(fn=_cmd_episode)
+
+
+def add_replay(sub: Subparsers) -> None:
+    p = sub.add_parser("replay", help="publish an .mcap recording's bus messages again, on their own keys")
+    p.add_argument("path")
+    p.add_argument("--speed", type=float, default=1.0, help="times as fast as recorded (0: as fast as possible)")
+    p.set_defaults(fn=_cmd_replay)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from lab.recording import read_wire, replay
+    from shared.bus import open_session
+
+    bus = BusSettings()
+    entries = read_wire(Path(args.path))
+    session = open_session(bus.router_endpoints, timeout_s=30, extra_file=bus.zenoh_config_file,
+                           credentials=bus.credentials())
+    try:
+        sent = replay(session, entries, speed=args.speed)
+    finally:
+        session.close()
+    print(json.dumps({"replayed": sent, "path": args.path, "seconds_recorded":
+                      round(entries[-1].time_s - entries[0].time_s, 3) if entries else 0.0}), flush=True)
+    return 0
+
+
+def _start_recording(session, robot: str, paths: list[str]):
+    """A Recorder when the episode is to be recorded; every path is checked before the episode runs."""
+    if not paths:
+        return None
+    from lab.recording import Recorder, RecordingError
+
+    for path in paths:
+        if Path(path).suffix not in (".rrd", ".mcap"):
+            raise RecordingError(f"--record {path}: a recording is .rrd (rerun) or .mcap (Foxglove, ros2 bag)")
+    return Recorder(session, robot)
+
+
+def _write_recordings(recorder, paths: list[str]) -> None:
+    if recorder is None:
+        return
+    from lab.recording import write
+
+    time.sleep(0.2)  # the last messages may trail the result
+    entries = recorder.stop()
+    for path in paths:
+        counts = write(entries, Path(path))
+        print(f"recorded {len(entries)} bus messages to {path} ({sum(counts.values())} entries)", file=sys.stderr,
+              flush=True)
 
 
 def add_up(sub: Subparsers) -> None:
@@ -178,11 +230,13 @@ def _cmd_episode(args: argparse.Namespace) -> int:
         session = open_session(bus.router_endpoints, timeout_s=30, extra_file=bus.zenoh_config_file,
                                credentials=bus.credentials())
         recorder = EpisodeRecorder(session, bus.robot_id) if args.plot else None
+        recording = _start_recording(session, bus.robot_id, args.record)
         try:
             wall = time.monotonic()
             _, result, status = run_episode(session, bus.robot_id, timeout_s=args.timeout_s,
                                             **_episode_request(args))
             wall_s = time.monotonic() - wall
+            _write_recordings(recording, args.record)
             if recorder:
                 time.sleep(0.2)  # the last map message may trail the result
                 recorder.close()

@@ -31,8 +31,8 @@ from shared.messages import (
 MAX_PATH_POINTS = 5000
 RESULT_FIELDS = {"end_reason", "success", "spl", "steps", "path_length_m"}
 MIN_PATH_STEP_M = 0.05  # poses closer than this to the last one add nothing to the drawn path
-_MAP_COLOURS = np.zeros((256, 3), dtype=np.uint8)  # BGR for cv2
-_MAP_COLOURS[[UNKNOWN, FREE, OCCUPIED]] = [(60, 60, 60), (235, 235, 235), (20, 20, 20)]
+MAP_COLOURS = np.zeros((256, 3), dtype=np.uint8)  # BGR for cv2
+MAP_COLOURS[[UNKNOWN, FREE, OCCUPIED]] = [(60, 60, 60), (235, 235, 235), (20, 20, 20)]
 
 
 def _png(image: np.ndarray) -> str:
@@ -129,7 +129,7 @@ class RobotView:
         info = grid.grid
         rows, cols = grid.occupancy.shape
         # image row 0 is the top: the world's +y is up on the page, so the grid's rows are flipped
-        image = _MAP_COLOURS[np.flipud(grid.occupancy)]
+        image = MAP_COLOURS[np.flipud(grid.occupancy)]
         return {"png": _png(image), "x0_m": info.origin_x_m + grid.window_col * info.cell_m,
                 "y0_m": info.origin_y_m + grid.window_row * info.cell_m, "cell_m": info.cell_m, "rows": rows,
                 "cols": cols}
