@@ -11,7 +11,8 @@ comma := ,
 space := $(subst ,, )
 SEED ?= 1
 WORLD ?= procedural
-METHOD ?= lfg
+# hybrid: embedding scores at once on the robot, the embedded model's when they come, so the scores visibly steer
+METHOD ?= hybrid
 # lockstep: how long a step may wait for the scores of new clusters; 0 = never (the LLM runs behind)
 SCORES_WAIT_S ?= 0
 
@@ -31,7 +32,7 @@ setup: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m lab.cli episode --method $(METHOD) --world $(WORLD) --seed $(SEED) --scores-wait-s $(SCORES_WAIT_S) \
-		--plot runs/demo/episode.png
+		--plot runs/demo/episode.png --record runs/demo/episode.rrd
 
 test: $(STAMP)
 	$(PY) -m ruff check .

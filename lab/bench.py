@@ -222,3 +222,49 @@ def run_detector_bench(sizes: list[tuple[int, int]], frames: int = 20, threads: 
         lines.append({"detector": "ssd", "size": f"{width}x{height}", "threads": threads, "frames": frames,
                       "ms_median": round(float(np.median(ms)), 1), "ms_p90": round(float(np.percentile(ms, 90)), 1)})
     return lines
+
+
+def _watch(url: str, stop: Any, received: list[int]) -> None:
+    """A page on the console: reads its server-sent events until stopped, counting them."""
+    with httpx.stream("GET", url, timeout=None) as response:
+        for line in response.iter_lines():
+            if line.startswith("data:"):
+                received.append(len(line))
+            if stop.is_set():
+                return
+
+
+def run_console_bench(episodes: int = 3, seed: int = 0, max_steps: int = 500) -> dict[str, Any]:
+    """Steps per second of FBE episodes with and without the console attached (running, with a page reading its
+    events). The same seeds run both ways, in alternating order, on one stack."""
+    import threading
+
+    from lab.stack import CONSOLE
+
+    stack = Stack.on_free_ports("bench-console", env={"LFG_LOG_LEVEL": "WARNING"})
+    timed: dict[bool, list[tuple[int, float]]] = {False: [], True: []}
+    events: list[int] = []
+    with stack:
+        stack.ensure()
+        session = open_session([stack.router_endpoint], timeout_s=30)
+        try:
+            for i in tqdm(range(episodes), desc="console bench", file=sys.stderr):
+                for attached in ((False, True) if i % 2 == 0 else (True, False)):
+                    stop = threading.Event()
+                    if attached:
+                        stack.ensure((CONSOLE,), timeout_s=60)
+                        url = f"http://127.0.0.1:{stack.http_ports[CONSOLE]}/events?robot={stack.robot_id}"
+                        threading.Thread(target=_watch, args=(url, stop, events), daemon=True).start()
+                    started = time.perf_counter()
+                    _, result, _ = run_episode(session, stack.robot_id, world="procedural", seed=seed + i,
+                                               max_steps=max_steps)
+                    timed[attached].append((result.steps, time.perf_counter() - started))
+                    stop.set()
+                    if attached:
+                        stack.processes.pop(CONSOLE).terminate()
+        finally:
+            session.close()
+    rate = {attached: sum(s for s, _ in runs) / sum(t for _, t in runs) for attached, runs in timed.items()}
+    return {"bench": "console_cost", "episodes": episodes, "steps": sum(s for s, _ in timed[False]),
+            "steps_per_s_without": round(rate[False], 2), "steps_per_s_with": round(rate[True], 2),
+            "ratio": round(rate[True] / rate[False], 3), "events_received": len(events)}

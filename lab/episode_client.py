@@ -12,6 +12,7 @@ import zenoh
 
 from shared.keys import EPISODE_CONTROL, LLM_USAGE, Stream, key_expr
 from shared.messages import (
+    Clusters,
     DecodeError,
     EpisodeRequest,
     EpisodeResult,
@@ -21,6 +22,7 @@ from shared.messages import (
     LlmUsage,
     LlmUsageQuery,
     MapGrid,
+    Scores,
     Subgoal,
     decode,
     encode,
@@ -73,7 +75,12 @@ class EpisodeRecorder:
         self.last_grid: bytes | None = None
         self.last_frontiers: bytes | None = None
         self.subgoals: list[bytes] = []
+        self.last_clusters: bytes | None = None
+        self.scores: dict[str, tuple[float, float]] = {}
         self._subs = [
+            session.declare_subscriber(key_expr(robot, Stream.CLUSTERS),
+                                       lambda s: setattr(self, "last_clusters", s.payload.to_bytes())),
+            session.declare_subscriber(key_expr(robot, Stream.SCORES), self._on_scores),
             session.declare_subscriber(key_expr(robot, Stream.MAP_GRID), self._on_grid),
             session.declare_subscriber(key_expr(robot, Stream.FRONTIERS), self._on_frontiers),
             session.declare_subscriber(key_expr(robot, Stream.SUBGOAL),
@@ -92,6 +99,13 @@ class EpisodeRecorder:
     def _on_frontiers(self, sample: zenoh.Sample) -> None:
         self.last_frontiers = sample.payload.to_bytes()
 
+    def _on_scores(self, sample: zenoh.Sample) -> None:
+        try:
+            scores = decode(sample.payload.to_bytes(), Scores)
+        except DecodeError:
+            return
+        self.scores = {**self.scores, **{s.key: (s.pos, s.neg) for s in scores.scores}}
+
     def close(self) -> None:
         for sub in self._subs:
             sub.undeclare()
@@ -108,8 +122,9 @@ class EpisodeRecorder:
                 subgoals.append(decode(payload, Subgoal))
             except DecodeError:
                 continue
+        clusters = decode(self.last_clusters, Clusters) if self.last_clusters else None
         return draw_episode_map(decode(self.last_grid, MapGrid), frontiers, subgoals, self.poses, out_png, title,
-                                goal_xy=goal_xy)
+                                goal_xy=goal_xy, clusters=clusters, scores=self.scores)
 
 
 def _latest_status(statuses: list[bytes], episode_id: str) -> EpisodeStatus | None:

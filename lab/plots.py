@@ -11,16 +11,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
-from shared.messages import Frontiers, MapGrid, Subgoal  # noqa: E402
+from shared.messages import Clusters, Frontiers, MapGrid, Subgoal  # noqa: E402
 
 _OCCUPANCY_COLOURS = ListedColormap(["#d9d9d9", "#ffffff", "#303030"])  # unknown, free, occupied
 
 
 def draw_episode_map(grid: MapGrid, frontiers: Frontiers | None, subgoals: list[Subgoal],
                      trajectory_xy: list[tuple[float, float]], out_png: Path, title: str = "",
-                     goal_xy: np.ndarray | None = None) -> Path:
-    """The robot's final map (robot-side knowledge only) with its path drawn on it; `goal_xy`, from the
-    world's ground truth where the caller has it (the benchmark), shows where the goals were."""
+                     goal_xy: np.ndarray | None = None, clusters: Clusters | None = None,
+                     scores: dict[str, tuple[float, float]] | None = None) -> Path:
+    """The robot's final map (robot-side knowledge only) with its path, the frontier target each decision
+    chose, and the clusters with the pos/neg the scorer gave them; `goal_xy`, from the world's ground truth
+    where the caller has it (the benchmark), shows where the goals were."""
     spec = grid.grid.to_spec()
     window = grid.occupancy
     x0 = spec.origin_x_m + grid.window_col * spec.cell_m
@@ -35,7 +37,14 @@ def draw_episode_map(grid: MapGrid, frontiers: Frontiers | None, subgoals: list[
             ax.scatter(xs, ys, s=2, color="tab:orange")
     targets = np.array([(s.target_x_m, s.target_y_m) for s in subgoals if s.target_x_m is not None])
     if len(targets):
-        ax.scatter(targets[:, 0], targets[:, 1], s=8, color="tab:purple", alpha=0.4, label="subgoals")
+        ax.scatter(targets[:, 0], targets[:, 1], s=8, color="tab:purple", alpha=0.4,
+                   label="frontier chosen at each step")
+    for cluster in clusters.clusters if clusters is not None else []:
+        said = (scores or {}).get(cluster.key)
+        ax.scatter(cluster.center_x_m, cluster.center_y_m, marker="D", s=28, color="darkorange", zorder=4)
+        ax.annotate(", ".join(cluster.labels) + (f"\npos {said[0]:.2f} neg {said[1]:.2f}" if said else ""),
+                    (cluster.center_x_m, cluster.center_y_m), xytext=(4, 4), textcoords="offset points", fontsize=7,
+                    color="saddlebrown")
     if goal_xy is not None and len(goal_xy):
         ax.scatter(goal_xy[:, 0], goal_xy[:, 1], s=3, marker="s", color="gold", label="goal (truth)")
     if trajectory_xy:

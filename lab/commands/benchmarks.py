@@ -19,6 +19,8 @@ def add_bench(sub: Subparsers) -> None:
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frame-size", default="160x120")
+    p.add_argument("--console", action="store_true", help="instead: steps per second with and without the live "
+                   "console attached, the same seeds both ways")
     p.set_defaults(fn=_cmd_bench)
 
 
@@ -80,8 +82,11 @@ def add_bench_llm(sub: Subparsers) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from lab.bench import run_bench
+    from lab.bench import run_bench, run_console_bench
 
+    if args.console:
+        print(json.dumps(run_console_bench(episodes=args.episodes, seed=args.seed)), flush=True)
+        return 0
     print(json.dumps(run_bench(episodes=args.episodes, seed=args.seed, frame_size=args.frame_size)), flush=True)
     return 0
 

@@ -209,6 +209,17 @@ def _console_url(bus: BusSettings, stack) -> str:
     return f"http://{bus.http_host}:{stack.http_ports['console']}/?robot={bus.robot_id}"
 
 
+def _scores_in_use(stack) -> dict[str, tuple[float, float]]:
+    """The planner's scores per cluster key as it used them (the LLM's, its own embedding's, or both blended)."""
+    import httpx
+
+    try:
+        listing = httpx.get(f"http://127.0.0.1:{stack.http_ports['planner']}/scores", timeout=5).json()
+    except (httpx.HTTPError, ValueError):
+        return {}
+    return {row["key"]: (row["pos"], row["neg"]) for row in listing.get("clusters", [])}
+
+
 def _rounded(value: float | None, digits: int) -> float | None:
     return None if value is None else round(value, digits)  # a real robot's result has no verdict
 
@@ -240,6 +251,7 @@ def _cmd_episode(args: argparse.Namespace) -> int:
             if recorder:
                 time.sleep(0.2)  # the last map message may trail the result
                 recorder.close()
+                recorder.scores.update(_scores_in_use(stack))
                 recorder.draw(Path(args.plot), title=f"{args.method} {result.house} goal={result.goal_category} "
                                                      f"success={result.success}")
         finally:
