@@ -226,12 +226,26 @@ def run_detector_bench(sizes: list[tuple[int, int]], frames: int = 20, threads: 
 
 def _watch(url: str, stop: Any, received: list[int]) -> None:
     """A page on the console: reads its server-sent events until stopped, counting them."""
-    with httpx.stream("GET", url, timeout=None) as response:
-        for line in response.iter_lines():
-            if line.startswith("data:"):
-                received.append(len(line))
-            if stop.is_set():
-                return
+    try:
+        with httpx.stream("GET", url, timeout=None) as response:
+            for line in response.iter_lines():
+                if line.startswith("data:"):
+                    received.append(len(line))
+                if stop.is_set():
+                    return
+    except httpx.HTTPError:
+        return  # the console was stopped under it
+
+
+def _stop_console(stack: Stack, session: Any) -> None:
+    from lab.stack import CONSOLE, alive_services
+
+    process = stack.processes.pop(CONSOLE)
+    process.terminate()
+    process.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while CONSOLE in alive_services(session, stack.robot_id) and time.monotonic() < deadline:
+        time.sleep(0.1)
 
 
 def run_console_bench(episodes: int = 3, seed: int = 0, max_steps: int = 500) -> dict[str, Any]:
@@ -252,7 +266,8 @@ def run_console_bench(episodes: int = 3, seed: int = 0, max_steps: int = 500) ->
                 for attached in ((False, True) if i % 2 == 0 else (True, False)):
                     stop = threading.Event()
                     if attached:
-                        stack.ensure((CONSOLE,), timeout_s=60)
+                        stack.start_service(CONSOLE)
+                        stack.wait_alive(session, (CONSOLE,), timeout_s=60)
                         url = f"http://127.0.0.1:{stack.http_ports[CONSOLE]}/events?robot={stack.robot_id}"
                         threading.Thread(target=_watch, args=(url, stop, events), daemon=True).start()
                     started = time.perf_counter()
@@ -261,7 +276,7 @@ def run_console_bench(episodes: int = 3, seed: int = 0, max_steps: int = 500) ->
                     timed[attached].append((result.steps, time.perf_counter() - started))
                     stop.set()
                     if attached:
-                        stack.processes.pop(CONSOLE).terminate()
+                        _stop_console(stack, session)
         finally:
             session.close()
     rate = {attached: sum(s for s, _ in runs) / sum(t for _, t in runs) for attached, runs in timed.items()}

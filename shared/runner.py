@@ -111,9 +111,10 @@ class ServiceContext:
         else:
             self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def subscribe_raw(self, key: str, handler: Callable[[bytes], None]) -> None:
-        """The bytes of a key outside our contracts (a ROS 2 robot's topics) reach `handler` on the loop
-        thread; decoding them, and refusing what does not decode, is the handler's work."""
+    def subscribe_raw(self, key: str, handler: Callable[[bytes, str], None]) -> None:
+        """The bytes of a key outside our contracts (a ROS 2 robot's topics), or that a service decodes only
+        when it needs them, reach `handler(payload, key)` on the loop thread; decoding them, and refusing
+        what does not decode, is the handler's work."""
         route = _Route(None, handler)
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -380,7 +381,7 @@ class ServiceRunner:
             return
         if envelope.kind == "raw":
             self.metrics.received.labels(envelope.key).inc()
-            self._guarded(envelope.key, lambda: route.handler(envelope.payload))
+            self._guarded(envelope.key, lambda: route.handler(envelope.payload, envelope.key))
             return
         stream = route.stream
         self.metrics.received.labels(stream.path).inc()

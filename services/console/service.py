@@ -22,15 +22,19 @@ from fastapi.responses import HTMLResponse, StreamingResponse
 from prometheus_client import Counter
 
 from shared.config import ConsoleSettings
-from shared.keys import ANY_ROBOT, Stream, liveliness_pattern
+from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_pattern, robot_of
+from shared.messages import DecodeError, Frame, decode
 from shared.runner import ServiceContext, ServiceShell
 
 from .view import Views
 
 log = logging.getLogger(__name__)
 
-WATCHED = (Stream.TASK, Stream.DETECTIONS, Stream.MAP_GRID, Stream.FRONTIERS, Stream.SUBGOAL, Stream.CLUSTERS,
+WATCHED = (Stream.TASK, Stream.DETECTIONS, Stream.MAP_SNAPSHOT, Stream.FRONTIERS, Stream.SUBGOAL, Stream.CLUSTERS,
            Stream.SCORES, Stream.GOAL_SIGHTING, Stream.STATUS, Stream.RESULT)
+# the camera frames: kept as bytes, and only the newest decoded, when a snapshot is due
+LATEST_ONLY = {Stream.FRAME: Frame}
+WATCHER_GRACE_S = 5.0  # a page that asked this recently still counts as watching
 EVENT_POLL_S = 0.05  # how often an event stream looks for a newer snapshot
 EVENT_KEEPALIVE_S = 10.0
 
@@ -45,16 +49,22 @@ class ConsoleService(ServiceShell):
         self.sent_versions: dict[str, int] = {}
         self.last_snapshot_s: dict[str, float] = {}
         self.alive: dict[str, frozenset[str]] = {}  # robot: its services up; replaced whole by Zenoh's thread
+        self.pending: dict[tuple[str, Stream], bytes] = {}  # (robot, stream): the newest large message's bytes
+        self.watching_until = 0.0  # monotonic time until which some page counts as watching
         self.page = resources.files("services.console").joinpath("console.html").read_text()
 
     def setup(self, ctx: ServiceContext) -> None:
         self.ctx = ctx
         self.folded = Counter("lfg_console_messages_total", "Messages shown, by stream", ["stream"],
                               registry=ctx.registry)
+        self.refused = Counter("lfg_console_refused_total", "Large messages that did not decode", ["stream"],
+                               registry=ctx.registry)
         robot = self.settings.robots
-        streams = WATCHED + ((Stream.FRAME,) if self.settings.camera else ())
-        for stream in streams:
+        for stream in WATCHED:
             ctx.subscribe(stream, self._folder(stream), robot=robot, recovered=False)
+        if self.settings.camera:
+            for stream in LATEST_ONLY:
+                ctx.subscribe_raw(key_expr(robot, stream), self._keeper(stream))
         ctx.keep(ctx.session.liveliness().declare_subscriber(liveliness_pattern(robot), self._on_liveliness,
                                                              history=True))
         router = APIRouter()
@@ -70,6 +80,28 @@ class ConsoleService(ServiceShell):
                 self.folded.labels(stream.path).inc()
         return fold
 
+    def _keeper(self, stream: Stream) -> Any:
+        def keep(payload: bytes, key: str) -> None:
+            try:
+                self.pending[(robot_of(key), stream)] = payload
+            except KeyExprError:
+                self.refused.labels(stream.path).inc()
+        return keep
+
+    def _decode_pending(self, robot: str) -> None:
+        for stream, message_type in LATEST_ONLY.items():
+            payload = self.pending.pop((robot, stream), None)
+            if payload is None:
+                continue
+            try:
+                message = decode(payload, message_type)
+                if message.robot_id != robot:
+                    raise DecodeError("robot_mismatch", f"{message.robot_id!r} sent on robot {robot!r}'s key")
+            except DecodeError:
+                self.refused.labels(stream.path).inc()
+                continue
+            self._folder(stream)(message)
+
     def _on_liveliness(self, sample: zenoh.Sample) -> None:  # Zenoh's thread
         parts = str(sample.key_expr).split("/")  # lfg/<robot>/alive/<service>
         robot, service = parts[1], parts[-1]
@@ -78,10 +110,14 @@ class ConsoleService(ServiceShell):
         self.alive = {**self.alive, robot: services}
 
     def tick(self, now_s: float) -> None:
-        for robot, view in list(self.views.views.items()):
-            if self.sent_versions.get(robot) == view.version:
-                continue
+        if now_s > self.watching_until:
+            return  # nobody is watching: nothing is decoded or drawn
+        for robot in {r for r, _ in self.pending} | set(self.views.views):
             if now_s - self.last_snapshot_s.get(robot, 0.0) < 1.0 / self.settings.max_rate_hz:
+                continue
+            self._decode_pending(robot)
+            view = self.views.views.get(robot)
+            if view is None or self.sent_versions.get(robot) == view.version:
                 continue
             snapshot = view.snapshot(sorted(self.alive.get(robot, ())))
             self.snapshots = {**self.snapshots, robot: (view.version, json.dumps(snapshot))}
@@ -97,6 +133,9 @@ class ConsoleService(ServiceShell):
         """The robots seen on the bus, by their messages or by their services' liveliness."""
         return {"robots": sorted(set(self.snapshots) | {r for r, s in self.alive.items() if s})}
 
+    def _watched(self) -> None:
+        self.watching_until = time.monotonic() + WATCHER_GRACE_S  # a float replaced whole: safe across threads
+
     def _snapshot_of(self, robot: str | None) -> tuple[int, str] | None:
         if robot is None:
             robot = min(self.snapshots, default=None)
@@ -104,6 +143,7 @@ class ConsoleService(ServiceShell):
 
     def view(self, robot: str | None = Query(None, max_length=64)) -> dict[str, Any]:
         """The newest snapshot of a robot (the first robot by name when none is given)."""
+        self._watched()
         found = self._snapshot_of(robot)
         if found is None:
             raise HTTPException(404, f"no messages of robot {robot!r} yet" if robot else "no robot on the bus yet")
@@ -114,6 +154,7 @@ class ConsoleService(ServiceShell):
         async def stream():
             sent, quiet_since = None, time.monotonic()
             while True:
+                self._watched()
                 found = self._snapshot_of(robot)
                 if found is not None and found[0] != sent:
                     sent, quiet_since = found[0], time.monotonic()

@@ -22,7 +22,7 @@ from shared.messages import (
     Frame,
     Frontiers,
     GoalSighting,
-    MapGrid,
+    MapSnapshot,
     Scores,
     Subgoal,
     Task,
@@ -54,7 +54,8 @@ class RobotView:
     goal: str | None = None
     path: list[tuple[float, float]] = field(default_factory=list)
     pose: tuple[float, float, float] | None = None
-    grid: MapGrid | None = None
+    grid: MapSnapshot | None = None
+    grid_codes: np.ndarray | None = None
     frontiers: Frontiers | None = None
     subgoal: Subgoal | None = None
     clusters: Clusters | None = None
@@ -76,16 +77,23 @@ class RobotView:
         self.frame = frame
 
     def on_detections(self, detections: Detections) -> None:
+        # every frame's detections carry its pose: the path comes from these small messages, so the large
+        # frames and maps need decoding only when a snapshot shows them
         self.detections = detections
-
-    def on_map(self, grid: MapGrid) -> None:
-        self.grid = grid
-        pose = grid.pose
+        pose = detections.pose
         self.pose = (pose.x_m, pose.y_m, pose.yaw_rad)
         last = self.path[-1] if self.path else None
         if last is None or np.hypot(pose.x_m - last[0], pose.y_m - last[1]) >= MIN_PATH_STEP_M:
             self.path.append((pose.x_m, pose.y_m))
             del self.path[:-MAX_PATH_POINTS]
+
+    def on_map(self, snapshot: MapSnapshot) -> None:
+        # mapping's picture for people, every few steps and compressed: the grid itself would cost the bus
+        # a second copy of its largest stream
+        codes = cv2.imdecode(np.frombuffer(snapshot.occupancy_png, np.uint8), cv2.IMREAD_UNCHANGED)
+        if codes is not None and codes.ndim == 2:
+            self.grid = snapshot
+            self.grid_codes = codes
 
     def on_frontiers(self, frontiers: Frontiers) -> None:
         self.frontiers = frontiers
@@ -123,13 +131,13 @@ class RobotView:
                 "services_alive": services_alive}
 
     def _map(self) -> dict[str, Any] | None:
-        grid = self.grid
-        if grid is None:
+        grid, codes = self.grid, self.grid_codes
+        if grid is None or codes is None:
             return None
         info = grid.grid
-        rows, cols = grid.occupancy.shape
+        rows, cols = codes.shape
         # image row 0 is the top: the world's +y is up on the page, so the grid's rows are flipped
-        image = MAP_COLOURS[np.flipud(grid.occupancy)]
+        image = MAP_COLOURS[np.flipud(codes)]
         return {"png": _png(image), "x0_m": info.origin_x_m + grid.window_col * info.cell_m,
                 "y0_m": info.origin_y_m + grid.window_row * info.cell_m, "cell_m": info.cell_m, "rows": rows,
                 "cols": cols}
@@ -177,7 +185,7 @@ class RobotView:
 
 
 FOLD = {Task: RobotView.on_task, Frame: RobotView.on_frame, Detections: RobotView.on_detections,
-        MapGrid: RobotView.on_map, Frontiers: RobotView.on_frontiers, Subgoal: RobotView.on_subgoal,
+        MapSnapshot: RobotView.on_map, Frontiers: RobotView.on_frontiers, Subgoal: RobotView.on_subgoal,
         Clusters: RobotView.on_clusters, Scores: RobotView.on_scores, GoalSighting: RobotView.on_goal,
         EpisodeStatus: RobotView.on_status, EpisodeResult: RobotView.on_result}
 

@@ -163,7 +163,7 @@ class Ros2Bridge(ServiceShell):
     def _ros_input(self, setting: str, msgtype: str, handler: Any) -> Any:
         topic = self.settings.topics()[setting]
 
-        def on_bytes(payload: bytes) -> None:
+        def on_bytes(payload: bytes, key: str) -> None:
             try:
                 handler(self.codec.decode(payload, msgtype))
                 self.seen_s[setting] = time.monotonic()

@@ -22,7 +22,7 @@ from shared.messages import (
     FrontierInfo,
     Frontiers,
     GridInfo,
-    MapGrid,
+    MapSnapshot,
     Scores,
     Subgoal,
     Task,
@@ -32,12 +32,15 @@ from shared.messages import (
 E = {"robot_id": "r1", "seq": 1, "stamp_s": 0.0}
 
 
-def _grid(episode: str, x: float) -> MapGrid:
+def _grid(episode: str) -> MapSnapshot:
     occupancy = np.full((4, 6), FREE, np.uint8)
     occupancy[0, :] = OCCUPIED  # the bottom row of cells (lowest y)
-    return MapGrid(**E, episode_id=episode, frame_id=0, pose=WirePose.of(Pose2D(x, 0.0, 0.0)),
-                   grid=GridInfo(origin_x_m=-1.0, origin_y_m=-2.0, cell_m=0.5, rows=10, cols=10), window_row=2,
-                   window_col=1, occupancy=occupancy)
+    _, png = cv2.imencode(".png", occupancy)
+    _, semantic = cv2.imencode(".png", np.zeros((4, 6), np.uint16))
+    return MapSnapshot(**E, episode_id=episode, frame_id=0,
+                       grid=GridInfo(origin_x_m=-1.0, origin_y_m=-2.0, cell_m=0.5, rows=10, cols=10), window_row=2,
+                       window_col=1, occupancy_png=png.tobytes(), semantic_labels=[], semantic_png=semantic.tobytes(),
+                       instances=[])
 
 
 def test_a_view_joins_frontiers_with_their_h_and_clusters_with_their_scores():
@@ -62,10 +65,12 @@ def test_a_view_joins_frontiers_with_their_h_and_clusters_with_their_scores():
     assert snapshot["reasoning"] == ["pillows lie on beds"] and snapshot["services_alive"] == ["planner"]
 
 
-def test_the_map_is_placed_where_its_window_lies_with_north_up_and_the_path_skips_standstill():
+def test_the_map_is_placed_where_its_window_lies_north_up_and_the_path_skips_standstill():
     views = Views()
-    for x in (0.0, 0.01, 0.2, 0.2 + 1.5 * MIN_PATH_STEP_M):
-        views.fold("r1", _grid("e1", x))
+    for x in (0.0, 0.01, 0.2, 0.2 + 1.5 * MIN_PATH_STEP_M):  # every frame's detections carry its pose
+        views.fold("r1", Detections(**E, episode_id="e1", frame_id=0, pose=WirePose.of(Pose2D(x, 0.0, 0.0)),
+                                    detections=[]))
+    views.fold("r1", _grid("e1"))
     snapshot = views.views["r1"].snapshot([])
     assert snapshot["path"] == [(0.0, 0.0), (0.2, 0.0), (0.2 + 1.5 * MIN_PATH_STEP_M, 0.0)]
     m = snapshot["map"]
@@ -86,7 +91,7 @@ def test_a_new_episode_starts_a_new_view_and_detections_show_only_on_their_frame
     views.fold("r1", Detections(**E, episode_id="e1", frame_id=4, pose=frame.pose, detections=[chair]))
     assert views.views["r1"].snapshot([])["camera"]["detections"][0]["label"] == "chair"
     version = views.views["r1"].version
-    views.fold("r1", _grid("e2", 0.0))
+    views.fold("r1", _grid("e2"))
     fresh = views.views["r1"]
     assert fresh.episode_id == "e2" and fresh.frame is None and fresh.version == version + 1
 
@@ -94,5 +99,5 @@ def test_a_new_episode_starts_a_new_view_and_detections_show_only_on_their_frame
 def test_a_fleet_beyond_the_limit_keeps_the_first_robots():
     views = Views(max_robots=2)
     for robot in ("a", "b", "c"):
-        views.fold(robot, _grid("e", 0.0))
+        views.fold(robot, _grid("e"))
     assert sorted(views.views) == ["a", "b"]
