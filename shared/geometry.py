@@ -102,6 +102,13 @@ class CameraModel:
         return cls(width_px=width_px, height_px=height_px, hfov_deg=hfov_deg, fx_px=fx_px, fy_px=fy_px, cx_px=cx_px,
                    cy_px=cy_px, **rest)
 
+    def scaled(self, factor: float) -> "CameraModel":
+        """The camera of its images resized by `factor` (pixel centres stay pixel centres)."""
+        return CameraModel.from_intrinsics(
+            int(round(self.width_px * factor)), int(round(self.height_px * factor)), fx_px=self.focal_px * factor,
+            fy_px=self.focal_y_px * factor, cx_px=(self.cx + 0.5) * factor - 0.5, cy_px=(self.cy + 0.5) * factor - 0.5,
+            height_m=self.height_m, min_depth_m=self.min_depth_m, max_depth_m=self.max_depth_m)
+
     @property
     def focal_px(self) -> float:
         """Horizontal focal length (fx)."""

@@ -95,14 +95,6 @@ class RobotEpisode:
     halted: bool = False
 
 
-def scaled(camera: CameraModel, scale: float) -> CameraModel:
-    """The camera of an image resized by `scale` (pixel centres stay pixel centres)."""
-    return CameraModel.from_intrinsics(
-        int(round(camera.width_px * scale)), int(round(camera.height_px * scale)), fx_px=camera.focal_px * scale,
-        fy_px=camera.focal_y_px * scale, cx_px=(camera.cx + 0.5) * scale - 0.5, cy_px=(camera.cy + 0.5) * scale - 0.5,
-        height_m=camera.height_m, min_depth_m=camera.min_depth_m, max_depth_m=camera.max_depth_m)
-
-
 class Ros2Bridge(ServiceShell):
     name = "ros2"
 
@@ -344,7 +336,7 @@ class Ros2Bridge(ServiceShell):
         width = self.settings.frame_width_px
         if width and camera.width_px > width:
             scale = width / camera.width_px
-            camera = scaled(camera, scale)
+            camera = camera.scaled(scale)
             size = (camera.width_px, camera.height_px)
             rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
             depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
@@ -362,7 +354,7 @@ class Ros2Bridge(ServiceShell):
         if ep is None or self.camera is None or near is None or abs(near[0] - stamp) > self.settings.sync_slop_s:
             return
         ids = near[1]
-        camera = scaled(self.camera, scale) if scale != 1.0 else self.camera
+        camera = self.camera.scaled(scale) if scale != 1.0 else self.camera
         if ids.shape != (self.camera.height_px, self.camera.width_px):
             self.rejected.labels(self.settings.segmentation_topic, "size_mismatch").inc()
             return

@@ -183,3 +183,10 @@ def test_key_expressions_are_built_and_parsed_by_one_convention():
 def test_bad_robot_ids_are_refused(robot):
     with pytest.raises(KeyExprError):
         key_expr(robot, Stream.FRAME)
+
+
+def test_a_camera_scaled_keeps_its_field_of_view_and_pixel_centres():
+    camera = CameraModel.from_intrinsics(640, 480, fx_px=600.0, fy_px=610.0, cx_px=319.5, cy_px=239.5)
+    half = camera.scaled(0.5)
+    assert (half.width_px, half.height_px, half.focal_px, half.focal_y_px) == (320, 240, 300.0, 305.0)
+    assert (half.cx, half.cy) == (159.5, 119.5) and half.hfov_deg == pytest.approx(camera.hfov_deg)
