@@ -74,6 +74,7 @@ class LlmService(ServiceShell):
         self.needs = scorer_row(settings.variant).needs
         self.embedding_settings = checked_embedding_settings() if self.needs == "embedding" else None
         self.robots: dict[str, _RobotQueue] = {}
+        self.outcomes_counted: dict[str, set[str]] = {}  # robot: outcomes it has series for on /metrics
         self.embedded: EmbeddedLlamaServer | None = None
         self.client: OpenAIChatClient | None = None
         self.loop = asyncio.new_event_loop()
@@ -91,8 +92,12 @@ class LlmService(ServiceShell):
         self.ctx = ctx
         s = self.settings
         r = ctx.registry
-        self.sets = Counter("lfg_llm_cluster_sets_total", "Cluster sets by what became of them", ["outcome"],
-                            registry=r)
+        self.sets = Counter("lfg_llm_cluster_sets_total", "Cluster sets by robot and what became of them",
+                            ["robot", "outcome"], registry=r)
+        self.robot_requests = Counter("lfg_llm_robot_requests_total", "Model requests spent on a robot's sets",
+                                      ["robot"], registry=r)
+        self.robot_tokens = Counter("lfg_llm_robot_tokens_total", "Model tokens spent on a robot's sets", ["robot"],
+                                    registry=r)
         self.replies = Counter("lfg_llm_replies_total", "Model replies by parse status", ["status"], registry=r)
         self.failures = Counter("lfg_llm_failed_requests_total", "Requests that got no reply after retries",
                                 ["reason"], registry=r)
@@ -199,7 +204,7 @@ class LlmService(ServiceShell):
             return
         hit = self.scorer.cached(job.goal, clusters)
         if hit is not None:
-            self.sets.labels("cached").inc()
+            self._count_set(message.robot_id, "cached")
             self._publish(job, hit)
             return
         self._enqueue(robot, job)
@@ -213,9 +218,9 @@ class LlmService(ServiceShell):
             if self._spend(robot):
                 self._start(robot, job)
                 return
-            self.sets.labels("rate_limited").inc()
+            self._count_set(job.robot_id, "rate_limited")
         if robot.waiting is not None:
-            self.sets.labels("superseded").inc()
+            self._count_set(job.robot_id, "superseded")
         robot.waiting = job
 
     def _spend(self, robot: _RobotQueue) -> bool:
@@ -237,12 +242,24 @@ class LlmService(ServiceShell):
                     if job is not None and job.future is not None:
                         job.future.cancel()
                 del self.robots[robot_id]
+                self._forget_metrics(robot_id)
                 self.forgotten.inc()
                 log.info("robot forgotten after its silence", extra={"robot_id": robot_id})
                 continue
             if robot.running is None and robot.waiting is not None and self._spend(robot):
                 waiting, robot.waiting = robot.waiting, None
                 self._start(robot, waiting)
+
+    def _count_set(self, robot_id: str, outcome: str) -> None:
+        self.sets.labels(robot_id, outcome).inc()
+        self.outcomes_counted.setdefault(robot_id, set()).add(outcome)
+
+    def _forget_metrics(self, robot_id: str) -> None:
+        """A forgotten robot's series leave /metrics too, so a fleet that comes and goes does not pile them up."""
+        for outcome in self.outcomes_counted.pop(robot_id, set()):
+            self.sets.remove(robot_id, outcome)
+        for metric in (self.robot_requests, self.robot_tokens):
+            metric.remove(robot_id)  # no error for a robot that never spent anything
 
     def _count_usage(self, job: _Job, **counts: int) -> None:
         with self._usage_lock:
@@ -259,7 +276,7 @@ class LlmService(ServiceShell):
 
     def _cancel(self, job: _Job, why: str) -> None:
         if job.future is not None and job.future.cancel():
-            self.sets.labels(f"cancelled_{why}").inc()
+            self._count_set(job.robot_id, f"cancelled_{why}")
             self._count_usage(job, sets_cancelled=1)
         robot = self.robots.get(job.robot_id)
         if robot is not None and robot.running is job:
@@ -268,8 +285,10 @@ class LlmService(ServiceShell):
     def _start(self, robot: _RobotQueue, job: _Job) -> None:
         robot.running = job
         self.in_flight.inc()
-        def on_reply(tokens: int) -> None:
+        def on_reply(tokens: int) -> None:  # the asyncio thread: the tally has its lock, counters are thread-safe
             self._count_usage(job, requests=1, tokens=tokens)
+            self.robot_requests.labels(job.robot_id).inc()
+            self.robot_tokens.labels(job.robot_id).inc(tokens)
 
         job.future = asyncio.run_coroutine_threadsafe(self.scorer.compute(job.goal, job.clusters, on_reply),
                                                       self.loop)
@@ -286,12 +305,12 @@ class LlmService(ServiceShell):
         if not future.cancelled():
             exc = future.exception()
             if exc is not None:
-                self.sets.labels("error").inc()
+                self._count_set(job.robot_id, "error")
                 log.error("scoring failed", extra={"robot_id": job.robot_id, "detail": repr(exc)[:300]})
             elif job.episode_id == robot.episode_id:
                 result: SetScores = future.result()
                 self.set_seconds.observe(result.latency_s)
-                self.sets.labels("scored" if not result.unscored() else "unscored").inc()
+                self._count_set(job.robot_id, "scored" if not result.unscored() else "unscored")
                 self._publish(job, result)
         if robot.running is None and robot.waiting is not None and self._spend(robot):
             waiting, robot.waiting = robot.waiting, None
