@@ -157,7 +157,7 @@ def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, 
                 replies: dict[str, int] = {}
                 embedder = EmbeddingScorer() if scorer_row(variant).needs == "embedding" else None
                 sampling = SamplingSettings(n_samples=n_samples, temperature=s.temperature, max_tokens=s.max_tokens,
-                                            seed=s.seed)
+                                            seed=s.seed, samples_per_request=s.request_samples())
                 scorer = ClusterScorer(variant, client, server.model_name, sampling,
                                        count_reply=lambda st: replies.__setitem__(st, replies.get(st, 0) + 1),
                                        embedder=embedder)

@@ -7,6 +7,7 @@ garbage bodies. Nothing here talks to a model.
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import sys
@@ -30,9 +31,10 @@ class Script:
     fail_status: int = 500
     always_status: int | None = None
     retry_after_s: float | None = None
-    reply: str | Callable[[list[dict[str, str]]], str] = DEFAULT_REPLY
+    reply: str | Callable[..., str] = DEFAULT_REPLY  # text, or f(messages) or f(messages, sample_seed)
     raw_body: bytes | None = None
     yes_logprob: float = -0.1
+    max_choices: int | None = None  # a server that returns fewer choices than `n` asks (None: as many)
 
 
 def _word_count(text: str) -> int:
@@ -55,15 +57,25 @@ def _first_token_logprobs(yes_logprob: float, top_k: int) -> dict[str, Any]:
     return {"content": [first]}
 
 
+def _takes_seed(reply: Callable[..., str]) -> bool:
+    return len(inspect.signature(reply).parameters) >= 2
+
+
 def build_chat_completion(body: dict[str, Any], script: Script) -> dict[str, Any]:
     """The JSON a real backend would return for this request under this script."""
     messages = body.get("messages") or []
-    reply = script.reply(messages) if callable(script.reply) else script.reply
     n = max(1, int(body.get("n") or 1))
+    if script.max_choices is not None:
+        n = min(n, script.max_choices)
+    seed = int(body.get("seed") or 0)
+    # a reply may depend on the sample's own seed, as a real model's does: choice i of a request with seed s is
+    # sample s + i, as sampling n choices runs on from one seed
+    replies = [script.reply(messages, seed + i) if callable(script.reply) and _takes_seed(script.reply)
+               else script.reply(messages) if callable(script.reply) else script.reply for i in range(n)]
     wants_logprobs = bool(body.get("logprobs"))
     top_k = int(body.get("top_logprobs") or 0)
     choices = []
-    for index in range(n):
+    for index, reply in enumerate(replies):
         choice: dict[str, Any] = {
             "index": index,
             "message": {"role": "assistant", "content": reply},
@@ -73,7 +85,7 @@ def build_chat_completion(body: dict[str, Any], script: Script) -> dict[str, Any
             choice["logprobs"] = _first_token_logprobs(script.yes_logprob, top_k)
         choices.append(choice)
     prompt_tokens = sum(_word_count(str(m.get("content", ""))) for m in messages if isinstance(m, dict))
-    completion_tokens = _word_count(reply) * n
+    completion_tokens = sum(_word_count(reply) for reply in replies)
     return {
         "id": "chatcmpl-scripted",
         "object": "chat.completion",

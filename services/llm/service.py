@@ -120,7 +120,7 @@ class LlmService(ServiceShell):
         self.scorer = ClusterScorer(
             s.variant, self.client, model_name,
             SamplingSettings(n_samples=s.n_samples, temperature=s.temperature, max_tokens=s.max_tokens, seed=s.seed,
-                             reasonings_kept=s.reasonings_kept),
+                             reasonings_kept=s.reasonings_kept, samples_per_request=s.request_samples()),
             cache=self.cache, count_reply=lambda st: self.replies.labels(st).inc(),
             count_error=lambda reason: self.failures.labels(reason).inc(), embedder=embedder)
         self._loop_thread.start()

@@ -34,6 +34,10 @@ class LlmSettings(ServiceSettings):
     embedded_cache_prompt: bool = Field(False, description="reuse the shared prompt prefix: about 2x faster "
                                         "with SmolLM2, but a fixed seed no longer repeats exactly")
     n_samples: int = Field(10, ge=1, le=64, description="n_s: samples of each polling prompt")
+    samples_per_request: int | None = Field(None, ge=1, le=64, description="samples of one prompt asked in one "
+                                            "request (n): default all n_s with the openai backend (a server without "
+                                            "n is asked again for the rest), the slots with the embedded one "
+                                            "(llama.cpp's n is at most its slots)")
     temperature: float = Field(0.8, ge=0, le=2)
     max_tokens: int = Field(160, ge=8, le=4096, description="per reply with chain-of-thought")
     seed: int = Field(0, ge=0)
@@ -59,6 +63,12 @@ class LlmSettings(ServiceSettings):
             if robot.strip() not in ("", "*"):
                 validate_chunk(robot.strip(), "LFG_LLM_ROBOTS robot id")
         return value
+
+    def request_samples(self) -> int:
+        """How many samples of one prompt go in one request."""
+        if self.samples_per_request is not None:
+            return self.samples_per_request
+        return self.n_samples if self.backend == "openai" else self.embedded_parallel
 
     def allowed_robots(self, own_robot: str) -> frozenset[str] | None:
         """The robots this service scores for; None: any."""

@@ -41,10 +41,11 @@ def server():
 
 
 def _score(server: ScriptedLLMServer, variant: str, clusters=CLUSTERS, cache: AnswerCache | None = None,
-           n_samples: int = 4, counts: dict | None = None, retries: int = 0):
+           n_samples: int = 4, counts: dict | None = None, retries: int = 0, per_request: int = 1):
     async def run():
         client = OpenAIChatClient(server.base_url, "scripted", timeout_s=2.0, max_retries=retries, backoff_s=0.01)
-        scorer = ClusterScorer(variant, client, "scripted", SamplingSettings(n_samples=n_samples), cache=cache,
+        sampling = SamplingSettings(n_samples=n_samples, samples_per_request=per_request)
+        scorer = ClusterScorer(variant, client, "scripted", sampling, cache=cache,
                                count_reply=lambda st: counts.__setitem__(st, counts.get(st, 0) + 1)
                                if counts is not None else None)
         try:
@@ -73,6 +74,32 @@ def test_each_sample_is_its_own_request_with_its_own_seed(server):
     _score(server, "lfg", n_samples=3)
     seeds = sorted(r["seed"] for r in server.requests)
     assert seeds == [0, 1, 2, 1000, 1001, 1002]
+
+
+def _by_seed(messages: list[dict[str, str]], seed: int) -> str:
+    """A sample's answer depends on its own seed, as a real model's does (the scripted server passes it)."""
+    names = ("1", "2", "3", "1, 2", "nothing sensible")
+    side = 7 if "avoid" in messages[-1]["content"] else 0
+    return f"Reasoning: sample {seed}.\nAnswer: {names[(seed + side) % len(names)]}"
+
+
+def test_samples_asked_together_give_the_same_poll_for_fewer_requests_and_tokens(server):
+    """Issue 50: n_s samples of a prompt in one request (n) instead of one request each."""
+    server.script = Script(reply=_by_seed)
+    alone = _score(server, "lfg", n_samples=10)
+    together = _score(server, "lfg", n_samples=10, per_request=10)
+    print(f"\nlfg at n_s = 10: {alone.requests} requests, {alone.tokens} tokens one sample a request; "
+          f"{together.requests} and {together.tokens} all samples of a question in one; pos {together.pos}")
+    assert (together.pos, together.neg) == (alone.pos, alone.neg) and len(set(alone.pos)) > 1
+    assert (alone.requests, together.requests) == (20, 2) and together.tokens < alone.tokens / 3
+    server.script = Script(reply=_by_seed, max_choices=3)  # a server that gives fewer choices than asked
+    capped = _score(server, "lfg", n_samples=10, per_request=10)
+    assert (capped.pos, capped.neg) == (alone.pos, alone.neg) and capped.requests == 8  # 3 + 3 + 3 + 1, twice
+
+
+def test_rotated_samples_see_different_prompts_and_stay_one_a_request(server):
+    server.script = Script(reply=_by_seed)
+    assert _score(server, "lfg-rotated", n_samples=4, per_request=4).requests == 8
 
 
 def test_only_positive_asks_no_negative_question_and_ask_asks_once(server):

@@ -46,6 +46,8 @@ class SamplingSettings:
     max_tokens: int = 160
     seed: int = 0
     reasonings_kept: int = 3
+    # samples of one prompt asked in one request (`n`): the prompt is read, and paid for, once
+    samples_per_request: int = 1
 
 
 def uncounted(_: str) -> None:

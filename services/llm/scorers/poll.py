@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import asyncio
 
-from services.llm.backends import ChatReply, ChatRequest, LlmError
+from services.llm.backends import ChatRequest, LlmError
 from services.llm.parsing import ParsedReply, parse_reply, poll_fractions, unrotated
 from services.llm.prompts import ClusterDescription, Polarity, polling_messages
 from services.llm.scorers.base import OnReply, ScoringTools, SetScores
@@ -30,41 +30,69 @@ class PollScorer:
 
     async def compute(self, goal: str, clusters: list[ClusterDescription],
                       on_reply: OnReply | None = None) -> SetScores:
-        s = self.tools.sampling
         n = len(clusters)
-        max_tokens = s.max_tokens if self.chain_of_thought else NO_COT_MAX_TOKENS
         shifts = [i % n if self.rotate and n else 0 for i in range(self.samples)]  # n = 0: prompts refuse
-        jobs = []
-        for p_index, polarity in enumerate(self.polarities):
-            for i, shift in enumerate(shifts):
-                shown = clusters[shift:] + clusters[:shift]
-                messages = polling_messages(goal, shown, polarity, chain_of_thought=self.chain_of_thought)
-                # one request per sample, each with its own seed: repeatable, and servers without `n` work
-                jobs.append(self.tools.ask(ChatRequest(messages, max_tokens=max_tokens, temperature=s.temperature,
-                                                       seed=s.seed + 1000 * p_index + i), on_reply))
-        replies = await asyncio.gather(*jobs)
+        samples = await asyncio.gather(*(self._samples(goal, clusters, polarity, p_index, shifts, on_reply)
+                                         for p_index, polarity in enumerate(self.polarities)))
         result = SetScores.empty(clusters)
-        fractions = {polarity: self._fractions(polarity, replies[p * self.samples:(p + 1) * self.samples], shifts,
-                                               n, result)
-                     for p, polarity in enumerate(self.polarities)}
+        fractions = {}
+        for polarity, (texts, replies) in zip(self.polarities, samples):
+            for reply in replies:
+                if isinstance(reply, LlmError):
+                    result.complete = False
+                else:
+                    result.requests += 1
+                    result.tokens += reply.total_tokens
+            fractions[polarity] = self._fractions(polarity, texts, shifts, n, result)
         pos = fractions.get("positive")
         neg = fractions["negative"] if "negative" in fractions else [0.0] * n  # only-positive asks none
         if pos is not None and neg is not None:
             result.pos, result.neg = list(pos), list(neg)
         return result
 
-    def _fractions(self, polarity: Polarity, replies: list[ChatReply | LlmError], shifts: list[int], n: int,
+    async def _samples(self, goal: str, clusters: list[ClusterDescription], polarity: Polarity, p_index: int,
+                       shifts: list[int], on_reply: OnReply | None) -> tuple[list[str | None], list]:
+        """The sample texts of one question (None where no reply came), and the replies they came in.
+
+        Samples that see the same prompt go together, up to `samples_per_request` a request (`n`): the model
+        reads the prompt once for all of them. A server that returns fewer choices than asked (one without
+        `n`) is asked again for the rest, so the poll always has its n_s samples."""
+        s = self.tools.sampling
+        max_tokens = s.max_tokens if self.chain_of_thought else NO_COT_MAX_TOKENS
+        per_request = 1 if self.rotate else max(1, s.samples_per_request)
+        groups = [list(range(start, min(start + per_request, len(shifts))))
+                  for start in range(0, len(shifts), per_request)]
+
+        async def group(indices: list[int]) -> tuple[list[str | None], list]:
+            shift = shifts[indices[0]]
+            shown = clusters[shift:] + clusters[:shift]
+            messages = polling_messages(goal, shown, polarity, chain_of_thought=self.chain_of_thought)
+            texts: list[str | None] = []
+            replies: list = []
+            while len(texts) < len(indices):
+                # each request its own seed: repeatable, and distinct samples however they are grouped
+                seed = s.seed + 1000 * p_index + indices[len(texts)]
+                reply = await self.tools.ask(ChatRequest(messages, n=len(indices) - len(texts), max_tokens=max_tokens,
+                                                         temperature=s.temperature, seed=seed), on_reply)
+                replies.append(reply)
+                if isinstance(reply, LlmError) or not reply.texts:
+                    texts += [None] * (len(indices) - len(texts))
+                    break
+                texts += reply.texts[: len(indices) - len(texts)]
+            return texts, replies
+
+        done = await asyncio.gather(*(group(indices) for indices in groups))
+        return [t for texts, _ in done for t in texts], [r for _, replies in done for r in replies]
+
+    def _fractions(self, polarity: Polarity, texts: list[str | None], shifts: list[int], n: int,
                    result: SetScores) -> list[float] | None:
         """One question's fractions (None if no sample kept the answer format); tallies into `result`."""
         parsed: list[ParsedReply] = []
         kept = self.tools.sampling.reasonings_kept
-        for reply, shift in zip(replies, shifts):
-            if isinstance(reply, LlmError):
-                result.complete = False
+        for text, shift in zip(texts, shifts):
+            if text is None:
                 continue
-            result.requests += 1
-            result.tokens += reply.total_tokens
-            one = parse_reply(reply.texts[0] if reply.texts else "", n)
+            one = parse_reply(text, n)
             self.tools.count_reply(one.status.value)
             parsed.append(unrotated(one, shift, n))
             # a reasoning's "cluster 2" means the second one shown: keep only those shown in the usual order
