@@ -33,7 +33,7 @@ from services.llm.settings import LlmSettings
 from shared.embedding import checked_embedding_settings, load_embedding_scorer
 from shared.keys import ANY_ROBOT, LLM_USAGE, Stream
 from shared.logs import OnceEvery
-from shared.messages import Clusters, ClusterScore, LlmUsage, LlmUsageQuery, Scores
+from shared.messages import Clusters, ClusterScore, GoalSighting, LlmUsage, LlmUsageQuery, Scores
 from shared.runner import ServiceContext, ServiceShell, ServiceStartError
 
 log = logging.getLogger(__name__)
@@ -63,6 +63,7 @@ class _RobotQueue:
     waiting: _Job | None = None
     episode_id: str | None = None
     answered: set[str] = field(default_factory=set)
+    goal_in_map: bool = False  # the episode's goal has been sighted: nothing more to poll about
 
 
 class LlmService(ServiceShell):
@@ -125,6 +126,7 @@ class LlmService(ServiceShell):
             count_error=lambda reason: self.failures.labels(reason).inc(), embedder=embedder)
         self._loop_thread.start()
         ctx.subscribe(Stream.CLUSTERS, self.on_clusters, robot=ANY_ROBOT)
+        ctx.subscribe(Stream.GOAL_SIGHTING, self.on_goal_sighting, robot=ANY_ROBOT)
         ctx.queryable(LLM_USAGE, LlmUsageQuery, self.on_usage_query, robot=ANY_ROBOT)
         log.info("llm scorer ready", extra={"variant": s.variant, "backend": s.backend, "model": model_name})
 
@@ -180,16 +182,36 @@ class LlmService(ServiceShell):
         robot.heard_s = now
         return robot
 
+    def _follow_episode(self, robot: _RobotQueue, episode_id: str) -> None:
+        if robot.episode_id != episode_id:
+            robot.episode_id = episode_id
+            robot.answered.clear()
+            robot.goal_in_map = False
+            robot.waiting = None
+            if robot.running is not None:
+                self._cancel(robot.running, "episode_changed")
+
+    def on_goal_sighting(self, sighting: GoalSighting) -> None:
+        """Once the goal is in the map the planner heads for it and no score can change its path: stop polling."""
+        robot = self._robot(sighting.robot_id)
+        if robot is None:
+            return
+        self._follow_episode(robot, sighting.episode_id)
+        robot.goal_in_map = True
+        if robot.waiting is not None:
+            self._count_set(sighting.robot_id, "goal_in_map")
+            robot.waiting = None
+        if robot.running is not None:
+            self._cancel(robot.running, "goal_in_map")
+
     def on_clusters(self, message: Clusters) -> None:
         robot = self._robot(message.robot_id)
         if robot is None or message.goal_category is None or not message.clusters:
             return
-        if robot.episode_id != message.episode_id:
-            robot.episode_id = message.episode_id
-            robot.answered.clear()
-            robot.waiting = None
-            if robot.running is not None:
-                self._cancel(robot.running, "episode_changed")
+        self._follow_episode(robot, message.episode_id)
+        if robot.goal_in_map:
+            self._count_set(message.robot_id, "goal_in_map")
+            return
         set_key = message.set_key()
         queued = [j.set_key for j in (robot.running, robot.waiting) if j is not None]
         if set_key in robot.answered or set_key in queued:

@@ -20,7 +20,7 @@ from lab.scripted_llm import Script, ScriptedLLMServer
 from lab.stack import ALL_SERVICES, Stack
 from shared.bus import open_session
 from shared.keys import Stream, key_expr
-from shared.messages import ClusterInfo, Clusters, Scores, decode, encode
+from shared.messages import ClusterInfo, Clusters, GoalSighting, Scores, decode, encode
 from tests.integration.probes import metric, state
 
 pytestmark = pytest.mark.integration
@@ -65,7 +65,7 @@ def llm_stack(scripted, tmp_path_factory) -> Stack:
         "LFG_LLM_BACKEND": "openai", "LFG_LLM_BASE_URL": scripted.base_url, "LFG_LLM_MODEL": "scripted",
         "LFG_LLM_N_SAMPLES": "3", "LFG_LLM_TIMEOUT_S": "0.5", "LFG_LLM_MAX_RETRIES": "1",
         "LFG_LLM_BACKOFF_S": "0.05", "LFG_LLM_MAX_RETRY_AFTER_S": "0.2", "LFG_LLM_CACHE_PATH": "",
-        "LFG_SIM_ACTION_TIMEOUT_S": "8", "LFG_LLM_ROBOTS": "itllm,other-robot,queue-robot"})
+        "LFG_SIM_ACTION_TIMEOUT_S": "8", "LFG_LLM_ROBOTS": "itllm,other-robot,queue-robot,goal-robot"})
     with stack:
         stack.ensure(ALL_SERVICES, timeout_s=90)
         yield stack
@@ -96,10 +96,11 @@ def test_scores_from_the_model_reach_the_planner_keyed_by_cluster_content(llm_st
         assert {s.key for s in message.scores} <= clusters_seen
         # "Answer: 1" to both prompts: cluster 1 of each set gets pos = neg = 1, the others 0
         assert sorted(round(s.pos, 3) for s in message.scores)[-1] == 1.0
-        assert message.reasonings and message.llm_requests == 6
-    # spent by the llm service on this episode >= behind the scores the planner received; 6 per set
+        # the 3 samples of each question in one request (n): 2 requests a set
+        assert message.reasonings and message.llm_requests == 2
+    # spent by the llm service on this episode >= behind the scores the planner received; 2 per set
     assert status["llm_requests"] >= status["llm_requests_used"] > 0 and status["llm_tokens"] > 0
-    assert status["llm_requests_used"] == 6 * len([s for s in published if s.episode_id == result.episode_id])
+    assert status["llm_requests_used"] == 2 * len([s for s in published if s.episode_id == result.episode_id])
     assert state(llm_stack, "planner")["scored_clusters"] > 0
 
 
@@ -226,3 +227,29 @@ def test_stale_cluster_sets_are_cancelled_or_superseded_and_never_answered(llm_s
     assert [s.set_key for s in got] == [disjoint.set_key(), newest.set_key()]
     assert metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="cancelled_disjoint") == cancelled_before + 1
     assert metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="superseded") == superseded_before + 1
+
+
+def test_once_the_goal_is_in_the_map_no_more_sets_are_polled(llm_stack, llm_session, scripted):
+    """Issue 50: with the goal sighted the planner heads for it, so no score can change its path."""
+    robot = "goal-robot"
+    scripted.script = Script(reply="Answer: 1")
+    got: list[Scores] = []
+    sub = llm_session.declare_subscriber(key_expr(robot, Stream.SCORES),
+                                         lambda s: got.append(decode(s.payload.to_bytes(), Scores)))
+    sighting = GoalSighting(robot_id=robot, seq=1, stamp_s=time.time(), episode_id="g-1", frame_id=5,
+                            category="toilet", points_xy=[[1.0, 2.0]])
+    skipped_before = metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="goal_in_map")
+    try:
+        llm_session.put(key_expr(robot, Stream.GOAL_SIGHTING), encode(sighting))
+        time.sleep(0.5)
+        llm_session.put(key_expr(robot, Stream.CLUSTERS), encode(_cluster_set(robot, "g-1", 6, ("sink",))))
+        time.sleep(1.5)  # room for an answer that should not come
+        skipped = metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="goal_in_map") - skipped_before
+        assert got == [] and skipped == 1
+        llm_session.put(key_expr(robot, Stream.CLUSTERS), encode(_cluster_set(robot, "g-2", 1, ("sink",))))
+        deadline = time.monotonic() + 20
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        sub.undeclare()
+    assert [s.episode_id for s in got] == ["g-2"]  # the next episode is polled again
