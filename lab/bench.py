@@ -166,7 +166,8 @@ def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, 
                     for goal, clusters in cluster_sets:
                         result = await scorer.compute(goal, clusters)
                         out.append({"clusters": len(clusters), "requests": result.requests, "tokens": result.tokens,
-                                    "seconds": result.latency_s, "scored": len(result.scored())})
+                                    "prompt_tokens": result.prompt_tokens, "seconds": result.latency_s,
+                                    "scored": len(result.scored())})
                     warm = [(await scorer.compute(goal, clusters)).latency_s for goal, clusters in cluster_sets] \
                         if embedder is not None else []
                 finally:
@@ -182,6 +183,7 @@ def run_llm_cost_bench(variants: tuple[str, ...], sets: int = 4, seed: int = 0, 
                          "clusters_per_set": round(sum(r["clusters"] for r in per_set) / n, 2),
                          "requests_per_set": round(sum(r["requests"] for r in per_set) / n, 2),
                          "tokens_per_set": round(sum(r["tokens"] for r in per_set) / n, 1),
+                         "prompt_tokens_per_set": round(sum(r["prompt_tokens"] for r in per_set) / n, 1),
                          "seconds_per_set": round(sum(r["seconds"] for r in per_set) / n, 3),
                          "scored_fraction": round(sum(r["scored"] for r in per_set)
                                                   / max(1, sum(r["clusters"] for r in per_set)), 3),

@@ -180,6 +180,8 @@ def run_episode(session: zenoh.Session, robot: str, timeout_s: float = 900.0, **
         usage = llm_usage(session, robot, started.episode_id)
         if usage is not None:
             last_status.update(llm_requests=usage.requests, llm_tokens=usage.tokens,
+                               llm_prompt_tokens=usage.prompt_tokens,
+                               llm_completion_tokens=usage.tokens - usage.prompt_tokens,
                                llm_sets_scored=usage.sets_scored, llm_cache_hits=usage.sets_cached,
                                llm_sets_cancelled=usage.sets_cancelled)
         return started, result, last_status

@@ -280,7 +280,8 @@ class Scores(Message):
     unscored: Annotated[list[Annotated[str, Field(max_length=2048)]], Field(max_length=256)] = []
     reasonings: Annotated[list[Annotated[str, Field(max_length=1000)]], Field(max_length=8)] = []
     llm_requests: NonNegInt = 0  # requests this answer cost (0 when it came from the cache)
-    llm_tokens: NonNegInt = 0
+    llm_tokens: NonNegInt = 0  # prompt and completion
+    llm_prompt_tokens: NonNegInt = 0
     cached: bool = False
     latency_s: Annotated[float, Field(ge=0.0)] = 0.0
 
@@ -398,7 +399,8 @@ class LlmUsage(Message):
     kind: ClassVar[str] = "llm_usage"
     episode_id: EpisodeId
     requests: NonNegInt = 0
-    tokens: NonNegInt = 0
+    tokens: NonNegInt = 0  # prompt and completion
+    prompt_tokens: NonNegInt = 0
     sets_scored: NonNegInt = 0  # answered by the model (scored or not)
     sets_cached: NonNegInt = 0  # answered from the cache
     sets_cancelled: NonNegInt = 0

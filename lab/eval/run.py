@@ -179,7 +179,9 @@ def episode_row(m: EvalMethod, job: EpisodeJob, result: EpisodeResult, status: d
             "soft_spl": result.soft_spl, "dtg_m": result.dtg_m, "steps": result.steps,
             "path_length_m": result.path_length_m, "geodesic_start_m": result.geodesic_start_m,
             "end_reason": result.end_reason, "llm_requests": status.get("llm_requests", 0),
-            "llm_tokens": status.get("llm_tokens", 0), "llm_cache_hits": status.get("llm_cache_hits", 0),
+            "llm_tokens": status.get("llm_tokens", 0), "llm_prompt_tokens": status.get("llm_prompt_tokens", 0),
+            "llm_completion_tokens": status.get("llm_completion_tokens", 0),
+            "llm_cache_hits": status.get("llm_cache_hits", 0),
             "turn_backs": status.get("turn_backs"),  # None: the planner's status never came
             "language_misses": status.get("language_misses"),  # scores the robot checked: wrong
             "timed_out_steps": status.get("timed_out_steps"),  # > 0: timing shaped the episode

@@ -34,6 +34,7 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
             "dtg_m": Interval(dtg.mean, max(0.0, dtg.low), dtg.high).as_dict(),  # a distance is never negative
             "llm_requests_per_episode": float(np.mean(numbers(group, "llm_requests"))),
             "llm_tokens_per_episode": float(np.mean(numbers(group, "llm_tokens"))),
+            "llm_prompt_tokens_per_episode": _prompt_tokens(group),
             "llm_cache_hits_per_episode": float(np.mean(numbers(group, "llm_cache_hits", default=0.0))),
             "wall_s_per_episode": float(np.mean(numbers(group, "wall_s"))),
             **_turn_backs(group),
@@ -108,3 +109,9 @@ def speed_table(rows: Sequence[dict]) -> list[dict[str, Any]]:
                       "steps_per_s": round(steps / wall_s, 1) if wall_s else None,
                       "minutes_per_100_episodes": round(100 * wall_s / len(group) / 60, 1)})
     return table
+
+
+def _prompt_tokens(group: list[dict]) -> float | None:
+    """Mean prompt tokens an episode, over the rows that count them apart (None before they did)."""
+    counted = [r for r in group if "llm_prompt_tokens" in r]
+    return float(np.mean(numbers(counted, "llm_prompt_tokens"))) if counted else None

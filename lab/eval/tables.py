@@ -69,7 +69,7 @@ def _methods_section(summary: dict[str, dict], deltas: DeltaColumns) -> list[str
          "cached sets/ep", "turn-backs/ep", "score AUC", "within episodes", "Paper HM3D success / SPL",
          *(header for header, _ in deltas)],
         [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]), _percent(s["soft_spl"]),
-          _metres(s["dtg_m"]), f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}",
+          _metres(s["dtg_m"]), f"{s['llm_requests_per_episode']:.1f}", _tokens(s),
           _cached(s), _turn_backs_text(s), _auc_text(s), _auc_text(s, "score_auc_within"),
           _paper(m, "success", "spl"), *_delta_cells(m, deltas)]
          for m in methods for s in [summary[m]]]), ""]
@@ -86,7 +86,7 @@ def _ablations_section(summary: dict[str, dict], deltas: DeltaColumns) -> list[s
          "turn-backs/ep", "score AUC", "within episodes", "Paper HM3D success (%)",
          *(header for header, _ in deltas)],
         [[m, str(s["episodes"]), _percent(s["success"]), _percent(s["spl"]),
-          f"{s['llm_requests_per_episode']:.1f}", f"{s['llm_tokens_per_episode']:.0f}", _cached(s),
+          f"{s['llm_requests_per_episode']:.1f}", _tokens(s), _cached(s),
           _turn_backs_text(s), _auc_text(s), _auc_text(s, "score_auc_within"), _paper(m, "success"),
           *_delta_cells(m, deltas)]
          for m in methods for s in [summary[m]]]), ""]
@@ -229,3 +229,9 @@ def _auc_text(s: dict, key: str = "score_auc") -> str:
 
 def _threshold_text(threshold: float | None) -> str:
     return _MISSING if threshold is None else f"{threshold:g}"
+
+
+def _tokens(s: dict) -> str:
+    """Tokens an episode, with the prompt's share where the rows count it apart."""
+    prompt = s.get("llm_prompt_tokens_per_episode")
+    return f"{s['llm_tokens_per_episode']:.0f}" + (f" ({prompt:.0f} prompt)" if prompt is not None else "")

@@ -97,8 +97,8 @@ class LlmService(ServiceShell):
                             ["robot", "outcome"], registry=r)
         self.robot_requests = Counter("lfg_llm_robot_requests_total", "Model requests spent on a robot's sets",
                                       ["robot"], registry=r)
-        self.robot_tokens = Counter("lfg_llm_robot_tokens_total", "Model tokens spent on a robot's sets", ["robot"],
-                                    registry=r)
+        self.robot_tokens = Counter("lfg_llm_robot_tokens_total", "Model tokens spent on a robot's sets, prompt "
+                                    "and completion apart", ["robot", "kind"], registry=r)
         self.replies = Counter("lfg_llm_replies_total", "Model replies by parse status", ["status"], registry=r)
         self.failures = Counter("lfg_llm_failed_requests_total", "Requests that got no reply after retries",
                                 ["reason"], registry=r)
@@ -280,8 +280,9 @@ class LlmService(ServiceShell):
         """A forgotten robot's series leave /metrics too, so a fleet that comes and goes does not pile them up."""
         for outcome in self.outcomes_counted.pop(robot_id, set()):
             self.sets.remove(robot_id, outcome)
-        for metric in (self.robot_requests, self.robot_tokens):
-            metric.remove(robot_id)  # no error for a robot that never spent anything
+        self.robot_requests.remove(robot_id)  # no error for a robot that never spent anything
+        for kind in ("prompt", "completion"):
+            self.robot_tokens.remove(robot_id, kind)
 
     def _count_usage(self, job: _Job, **counts: int) -> None:
         with self._usage_lock:
@@ -307,10 +308,12 @@ class LlmService(ServiceShell):
     def _start(self, robot: _RobotQueue, job: _Job) -> None:
         robot.running = job
         self.in_flight.inc()
-        def on_reply(tokens: int) -> None:  # the asyncio thread: the tally has its lock, counters are thread-safe
-            self._count_usage(job, requests=1, tokens=tokens)
+        def on_reply(prompt_tokens: int, completion_tokens: int) -> None:
+            # the asyncio thread: the tally has its lock, counters are thread-safe
+            self._count_usage(job, requests=1, tokens=prompt_tokens + completion_tokens, prompt_tokens=prompt_tokens)
             self.robot_requests.labels(job.robot_id).inc()
-            self.robot_tokens.labels(job.robot_id).inc(tokens)
+            self.robot_tokens.labels(job.robot_id, "prompt").inc(prompt_tokens)
+            self.robot_tokens.labels(job.robot_id, "completion").inc(completion_tokens)
 
         job.future = asyncio.run_coroutine_threadsafe(self.scorer.compute(job.goal, job.clusters, on_reply),
                                                       self.loop)
@@ -354,7 +357,8 @@ class LlmService(ServiceShell):
             goal_category=job.goal, variant=self.settings.variant, set_key=job.set_key,
             scores=[ClusterScore(key=k, pos=p, neg=n) for k, p, n in scored],
             unscored=[k for k in job.all_keys if k not in scored_keys], reasonings=result.reasonings,
-            llm_requests=result.requests, llm_tokens=result.tokens, cached=result.cached,
+            llm_requests=result.requests, llm_tokens=result.tokens, llm_prompt_tokens=result.prompt_tokens,
+            cached=result.cached,
             latency_s=round(result.latency_s, 4))
 
     # ------------------------------------------------------------------ inspection

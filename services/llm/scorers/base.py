@@ -10,7 +10,7 @@ from services.llm.backends import ChatReply, ChatRequest, LlmError, OpenAIChatCl
 from services.llm.prompts import ClusterDescription
 from shared.embedding import EmbeddingScorer
 
-OnReply = Callable[[int], None]  # called with a reply's tokens as each request comes back
+OnReply = Callable[[int, int], None]  # called with a reply's prompt and completion tokens as each comes back
 
 
 @dataclass
@@ -22,7 +22,8 @@ class SetScores:
     neg: list[float | None]
     reasonings: list[str] = field(default_factory=list)
     requests: int = 0
-    tokens: int = 0
+    tokens: int = 0  # prompt and completion
+    prompt_tokens: int = 0
     cached: bool = False
     latency_s: float = 0.0
     complete: bool = True  # every request got an answer (a model's, however bad): safe to cache
@@ -72,7 +73,7 @@ class ScoringTools:
             self.count_error(exc.reason)
             return exc
         if on_reply is not None:
-            on_reply(reply.total_tokens)
+            on_reply(reply.prompt_tokens, reply.completion_tokens)
         return reply
 
 

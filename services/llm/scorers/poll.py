@@ -43,6 +43,7 @@ class PollScorer:
                 else:
                     result.requests += 1
                     result.tokens += reply.total_tokens
+                    result.prompt_tokens += reply.prompt_tokens
             fractions[polarity] = self._fractions(polarity, texts, shifts, n, result)
         pos = fractions.get("positive")
         neg = fractions["negative"] if "negative" in fractions else [0.0] * n  # only-positive asks none
