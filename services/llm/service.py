@@ -192,27 +192,33 @@ class LlmService(ServiceShell):
                 self._cancel(robot.running, "episode_changed")
 
     def on_goal_sighting(self, sighting: GoalSighting) -> None:
-        """Once the goal is in the map the planner heads for it and no score can change its path: stop polling."""
+        """Once the goal is in the map the planner heads for it and no score can change its path: stop polling
+        (later sets get an answer with every cluster unscored, which costs nothing)."""
         robot = self._robot(sighting.robot_id)
         if robot is None:
             return
         self._follow_episode(robot, sighting.episode_id)
         robot.goal_in_map = True
-        if robot.waiting is not None:
-            self._count_set(sighting.robot_id, "goal_in_map")
-            robot.waiting = None
-        if robot.running is not None:
-            self._cancel(robot.running, "goal_in_map")
+        waiting, running = robot.waiting, robot.running
+        robot.waiting = None
+        if running is not None:
+            self._cancel(running, "goal_in_map")
+        for job in (running, waiting):  # answered at once, all unscored, as the sets that come after
+            if job is not None:
+                self._count_set(job.robot_id, "goal_in_map")
+                self._publish(job, SetScores([], [], []), asked=False)
 
     def on_clusters(self, message: Clusters) -> None:
         robot = self._robot(message.robot_id)
         if robot is None or message.goal_category is None or not message.clusters:
             return
         self._follow_episode(robot, message.episode_id)
-        if robot.goal_in_map:
-            self._count_set(message.robot_id, "goal_in_map")
-            return
         set_key = message.set_key()
+        if robot.goal_in_map:  # answered at no cost, all unscored: a planner that waits for it goes on at once
+            self._count_set(message.robot_id, "goal_in_map")
+            self._publish(_Job(message.robot_id, message.episode_id, message.frame_id, message.goal_category,
+                               set_key, [], [c.key for c in message.clusters]), SetScores([], [], []), asked=False)
+            return
         queued = [j.set_key for j in (robot.running, robot.waiting) if j is not None]
         if set_key in robot.answered or set_key in queued:
             return
@@ -341,10 +347,12 @@ class LlmService(ServiceShell):
             waiting, robot.waiting = robot.waiting, None
             self._start(robot, waiting)
 
-    def _publish(self, job: _Job, result: SetScores) -> None:
+    def _publish(self, job: _Job, result: SetScores, asked: bool = True) -> None:
+        """Publish an answer; `asked=False`: one given without asking (the goal is in the map), not a scored set."""
         robot = self.robots[job.robot_id]
         robot.answered.add(job.set_key)
-        self._count_usage(job, **({"sets_cached": 1} if result.cached else {"sets_scored": 1}))
+        if asked:
+            self._count_usage(job, **({"sets_cached": 1} if result.cached else {"sets_scored": 1}))
         if len(robot.answered) > ANSWERED_SETS_KEPT:
             robot.answered.clear()
         scored = result.scored()

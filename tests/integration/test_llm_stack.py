@@ -243,9 +243,12 @@ def test_once_the_goal_is_in_the_map_no_more_sets_are_polled(llm_stack, llm_sess
         llm_session.put(key_expr(robot, Stream.GOAL_SIGHTING), encode(sighting))
         time.sleep(0.5)
         llm_session.put(key_expr(robot, Stream.CLUSTERS), encode(_cluster_set(robot, "g-1", 6, ("sink",))))
-        time.sleep(1.5)  # room for an answer that should not come
+        time.sleep(1.5)
         skipped = metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", outcome="goal_in_map") - skipped_before
-        assert got == [] and skipped == 1
+        # answered at once and at no cost, every cluster unscored (a planner that waits for it goes on)
+        assert skipped == 1 and [(s.episode_id, s.scores, s.unscored, s.llm_requests) for s in got] == \
+            [("g-1", [], ["sink"], 0)]
+        got.clear()
         llm_session.put(key_expr(robot, Stream.CLUSTERS), encode(_cluster_set(robot, "g-2", 1, ("sink",))))
         deadline = time.monotonic() + 20
         while not got and time.monotonic() < deadline:
