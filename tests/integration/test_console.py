@@ -41,14 +41,19 @@ def test_the_console_shows_a_search_as_it_happens(tmp_path):
     with Stack.on_free_ports("console", log_dir=tmp_path, env=ENV) as stack:
         stack.ensure((*ROBOT_SERVICES, "llm", CONSOLE), timeout_s=120)
         session = open_session([stack.router_endpoint], timeout_s=10)
-        start_episode(session, stack.robot_id, world="procedural", seed=3, max_steps=400)
         url = f"http://127.0.0.1:{stack.http_ports[CONSOLE]}/?robot={stack.robot_id}"
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"])
             page = browser.new_page(viewport={"width": 1200, "height": 760})
-            page.goto(url)
+            page.goto(url)  # open before the episode starts: the page finds the robot when it appears
+            # seed 1: a long search (some 300 steps, a minute at 5 Hz), so the path grows while the page is read
+            start_episode(session, stack.robot_id, world="procedural", seed=1, max_steps=400)
             page.wait_for_selector("#frontiers li[data-h]", timeout=60_000)
+            frontier = page.locator("#frontiers li[data-h]").first.inner_text(timeout=1_000)
             page.wait_for_selector("#clusters li[data-pos]", timeout=90_000)  # the scores have come
+            cluster = page.locator("#clusters li[data-pos]").first.inner_text(timeout=1_000)
+            page.wait_for_function("Number(document.getElementById('path').dataset.points) >= 2",
+                                   timeout=60_000)  # past the first turn on the spot
             points_before = int(page.get_attribute("#path", "data-points"))
             time.sleep(3.0)
             points_after = int(page.get_attribute("#path", "data-points"))
@@ -56,8 +61,6 @@ def test_the_console_shows_a_search_as_it_happens(tmp_path):
             page.screenshot(path=str(SCREENSHOT))
             map_png = page.locator("#map").screenshot()
             camera_png = page.locator("#camera").screenshot()
-            frontier = page.inner_text("#frontiers li")
-            cluster = page.inner_text("#clusters li[data-pos]")
             browser.close()
         console = state(stack, CONSOLE)
         session.close()

@@ -118,14 +118,15 @@ def test_the_llm_service_limits_a_robots_rate_and_forgets_it_when_silent(llm_alo
         late = scores.wait(13, timeout_s=10)
         late_s = time.monotonic() - asked_s
         scores.close()
+        limited = metric(stack, "llm", "lfg_llm_cluster_sets_total", outcome="rate_limited") - limited_before
         time.sleep(8.5)  # silent for longer than LFG_LLM_FORGET_ROBOT_AFTER_S (and /state's refresh)
         robots = state(stack, "llm")["robots"]
+        series_left = metric(stack, "llm", "lfg_llm_cluster_sets_total", robot="sec")
     finally:
         session.close()
-    limited = metric(stack, "llm", "lfg_llm_cluster_sets_total", outcome="rate_limited") - limited_before
     print(f"\nllm rate limit 12 sets/min: a burst of 12 sets answered in {burst_s:.1f} s, the 13th held back and "
           f"answered {late_s:.1f} s later; the robot forgotten after 8 s of silence")
     assert held and limited == 1
     assert len(late) == 13 and late[-1].frame_id == 13 and late_s < 5.5  # a token comes every 5 s
-    assert "sec" not in robots
+    assert "sec" not in robots and series_left == 0  # forgotten with its series on /metrics
     assert metric(stack, "llm", "lfg_llm_robots_forgotten_total") >= 1
