@@ -25,8 +25,8 @@ def draw_episode_map(grid: MapGrid, frontiers: Frontiers | None, subgoals: list[
     where the caller has it (the benchmark), shows where the goals were."""
     spec = grid.grid.to_spec()
     window = grid.occupancy
-    x0 = spec.origin_x_m + grid.window_col * spec.cell_m
-    y0 = spec.origin_y_m + grid.window_row * spec.cell_m
+    placed = spec.window(grid.window_row, grid.window_col, *window.shape)
+    x0, y0 = placed.origin_x_m, placed.origin_y_m
     extent = (x0, x0 + window.shape[1] * spec.cell_m, y0, y0 + window.shape[0] * spec.cell_m)
     fig, ax = plt.subplots(figsize=(8, 8 * window.shape[0] / max(1, window.shape[1]) + 0.5))
     ax.imshow(window, origin="lower", extent=extent, cmap=_OCCUPANCY_COLOURS, vmin=0, vmax=2,

@@ -19,10 +19,10 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from shared.keys import KeyExprError, Stream, key_expr, stream_of
@@ -33,13 +33,15 @@ from shared.messages import (
     Frame,
     Frontiers,
     MapGrid,
+    Message,
     Scores,
     Subgoal,
     decode,
     stream_types,
 )
 
-RECORDED = tuple(stream_types())
+_STREAM_TYPES = stream_types()
+RECORDED = tuple(_STREAM_TYPES)
 RAW_ENCODING = "msgpack"
 ROS_DISTRO = "jazzy"
 
@@ -56,6 +58,14 @@ class Entry:
     key: str
     stream: Stream
     payload: bytes
+
+    @cached_property
+    def message(self) -> Message | None:
+        """The message decoded, once for every recording written from it; None if it does not decode."""
+        try:
+            return decode(self.payload, _STREAM_TYPES[self.stream])
+        except DecodeError:
+            return None
 
 
 class Recorder:
@@ -91,12 +101,9 @@ def write(entries: list[Entry], path: Path) -> dict[str, int]:
 
 
 def _decoded(entries: list[Entry]):
-    types = stream_types()
     for entry in entries:
-        try:
-            yield entry, decode(entry.payload, types[entry.stream])
-        except DecodeError:
-            continue  # a recording keeps what the services would have accepted
+        if entry.message is not None:  # a recording draws what the services would have accepted
+            yield entry, entry.message
 
 
 # ---------------------------------------------------------------------------------------------- rerun
@@ -105,14 +112,11 @@ class _MapFrame:
     """World metres to the pixels of the map image on show (row 0 at the top: north up)."""
 
     def __init__(self, grid: MapGrid) -> None:
-        info = grid.grid
-        self.rows, self.cols = grid.occupancy.shape
-        self.cell_m = info.cell_m
-        self.x0 = info.origin_x_m + grid.window_col * info.cell_m
-        self.y_top = info.origin_y_m + (grid.window_row + self.rows) * info.cell_m
+        self.spec = grid.grid.to_spec().window(grid.window_row, grid.window_col, *grid.occupancy.shape)
 
     def px(self, x: float, y: float) -> list[float]:
-        return [(x - self.x0) / self.cell_m, (self.y_top - y) / self.cell_m]
+        s = self.spec
+        return [(x - s.origin_x_m) / s.cell_m, (s.origin_y_m + s.rows * s.cell_m - y) / s.cell_m]
 
 
 class _RrdWriter:
@@ -151,14 +155,11 @@ class _RrdWriter:
                                                          labels=[d.label for d in detections.detections]))
 
     def on_map(self, grid: MapGrid) -> None:
-        import cv2
-
-        from services.console.view import MAP_COLOURS
+        from services.console.view import map_png
 
         rr, frame = self.rr, _MapFrame(grid)
         self.frame = frame
-        _, png = cv2.imencode(".png", MAP_COLOURS[np.flipud(grid.occupancy)])
-        self.log("map", rr.EncodedImage(contents=png.tobytes(), media_type="image/png"))
+        self.log("map", rr.EncodedImage(contents=map_png(grid.occupancy), media_type="image/png"))
         self.path_xy.append((grid.pose.x_m, grid.pose.y_m))
         self.log("map/path", rr.LineStrips2D([[frame.px(x, y) for x, y in self.path_xy]], colors=[[224, 64, 251]]))
         self.log("map/robot", rr.Points2D([frame.px(grid.pose.x_m, grid.pose.y_m)], colors=[[255, 59, 59]],
@@ -258,8 +259,7 @@ class _McapWriter:
         self.put(topic, self.codec.encode(message), time_s, message.__msgtype__)
 
     def add(self, entry: Entry, message: Any) -> None:
-        from services.ros2.codec import IMAGE
-        from services.ros2.convert import header, pose_stamped
+        from services.ros2.convert import image, pose_stamped
         from services.ros2.rviz import map_message, markers_message
 
         c, t = self.codec, entry.time_s
@@ -268,10 +268,7 @@ class _McapWriter:
             self.put_ros("/lfg_nav/map", map_message(c, message, t, "odom"), t)
             self.put_ros("/lfg_nav/pose", pose_stamped(c, pose.x_m, pose.y_m, pose.yaw_rad, t, "odom"), t)
         elif isinstance(message, Frame):
-            rgb = np.ascontiguousarray(message.rgb)
-            self.put_ros("/camera/image", c.types[IMAGE](header=header(c, t, "camera"), height=rgb.shape[0],
-                                                         width=rgb.shape[1], encoding="rgb8", is_bigendian=0,
-                                                         step=rgb.shape[1] * 3, data=rgb.reshape(-1)), t)
+            self.put_ros("/camera/image", image(c, message.rgb, "rgb8", t, "camera"), t)
         elif isinstance(message, Frontiers):
             self.frontiers = message
         elif isinstance(message, Clusters):

@@ -21,7 +21,7 @@ import numpy as np
 import zenoh
 
 from services.ros2.codec import CAMERA_INFO, IMAGE, ODOMETRY, STRING, TWIST, RosCodec, RosDecodeError
-from services.ros2.convert import header, point, quaternion
+from services.ros2.convert import header, image, point, quaternion
 from services.sim.render import Renderer
 from services.sim.world import World
 from shared.geometry import CameraModel, Pose2D, wrap_angle
@@ -132,12 +132,6 @@ class CdrRobot:
 
     # ------------------------------------------------------------------ what the drivers publish
 
-    def _image(self, stamp: float, array: np.ndarray, encoding: str):
-        height, width = array.shape[:2]
-        data = np.ascontiguousarray(array).view(np.uint8).reshape(-1)
-        return self.codec.types[IMAGE](header=header(self.codec, stamp, "camera"), height=height, width=width,
-                                       encoding=encoding, is_bigendian=0, step=data.size // height, data=data)
-
     def _put(self, name: str, message) -> None:
         self._pub[name].put(self.codec.encode(message))
 
@@ -160,8 +154,8 @@ class CdrRobot:
         frame = self.renderer.render(self.pose)
         camera = self.camera
         millimetres = np.clip(np.rint(frame.depth * 1000.0), 0, 65535).astype(np.uint16)
-        self._put("rgb", self._image(stamp, frame.rgb, "rgb8"))
-        self._put("depth", self._image(stamp, millimetres, "16UC1"))
+        self._put("rgb", image(self.codec, frame.rgb, "rgb8", stamp, "camera"))
+        self._put("depth", image(self.codec, millimetres, "16UC1", stamp, "camera"))
         k = np.array([camera.focal_px, 0.0, camera.cx, 0.0, camera.focal_y_px, camera.cy, 0.0, 0.0, 1.0])
         p = np.array([camera.focal_px, 0.0, camera.cx, 0.0, 0.0, camera.focal_y_px, camera.cy, 0.0, 0.0, 0.0, 1.0,
                       0.0])
@@ -174,5 +168,5 @@ class CdrRobot:
             ids = frame.semantic.astype(np.int32)
             visible = [int(i) for i in np.unique(ids) if i > 0]
             labels = {str(i): self.world.instances[i].category for i in visible}
-            self._put("seg", self._image(stamp, ids, "32SC1"))
+            self._put("seg", image(self.codec, ids, "32SC1", stamp, "camera"))
             self._put("labels", t[STRING](data=json.dumps(labels)))

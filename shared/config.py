@@ -14,7 +14,7 @@ from pydantic import BeforeValidator, Field, SecretStr, field_validator, model_v
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from shared.geometry import FORWARD_STEP_M, ROBOT_RADIUS_M, TURN_DEG, CameraModel
-from shared.keys import KeyExprError, ros_topic, validate_chunk
+from shared.keys import ANY_ROBOT, KeyExprError, ros_topic, validate_chunk
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_PORTS = {"console": 8100, "sim": 8101, "perception": 8102, "mapping": 8103, "llm": 8104, "planner": 8105,
@@ -143,14 +143,14 @@ class ConsoleSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="LFG_CONSOLE_", extra="ignore", frozen=True)
 
     http_port: int = Field(DEFAULT_PORTS["console"], ge=0, le=65535)
-    robots: str = Field("*", description="the robot to watch, or * for every robot on the bus")
+    robots: str = Field(ANY_ROBOT, description="the robot to watch, or * for every robot on the bus")
     max_rate_hz: float = Field(10.0, gt=0, le=60, description="updates a second sent to each page, at most")
     camera: bool = Field(True, description="show the camera image (the console then receives every frame)")
 
     @field_validator("robots")
     @classmethod
     def _robot_or_any(cls, value: str) -> str:
-        return value if value == "*" else validate_chunk(value, "LFG_CONSOLE_ROBOTS")
+        return value if value == ANY_ROBOT else validate_chunk(value, "LFG_CONSOLE_ROBOTS")
 
 
 class Ros2Settings(ServiceSettings):
@@ -195,7 +195,8 @@ class Ros2Settings(ServiceSettings):
     action_deadline_s: float = Field(2.0, gt=0, description="no action this long after a frame: the robot "
                                      "holds still and the frame is sent again")
     odom_timeout_s: float = Field(0.5, gt=0, description="odometry silent this long: zero velocity")
-    control_rate_hz: float = Field(20.0, ge=5, le=100, description="velocity commands a second, zero when idle")
+    control_rate_hz: float = Field(20.0, ge=5, le=100, description="velocity commands a second while an episode "
+                                   "runs, zero when no motion does")
     goal_pose_rate_hz: float = Field(2.0, gt=0, le=20, description="goal_pose output: frames a second")
 
     def topics(self) -> dict[str, str]:

@@ -70,6 +70,11 @@ class GridSpec:
         y = self.origin_y_m + (np.asarray(row, dtype=np.float64) + 0.5) * self.cell_m
         return x, y
 
+    def window(self, row0: int, col0: int, rows: int, cols: int) -> "GridSpec":
+        """The placement in the world of the rows x cols window of this grid that starts at (row0, col0)."""
+        return GridSpec(self.origin_x_m + col0 * self.cell_m, self.origin_y_m + row0 * self.cell_m, self.cell_m,
+                        rows, cols)
+
     def contains(self, row, col):
         row = np.asarray(row)
         col = np.asarray(col)

@@ -43,6 +43,24 @@ RECOVERY_QUERY_PERIOD = timedelta(seconds=0.5)
 _STREAM_TYPES = stream_types()
 
 
+def checked(payload: bytes, key: str, message_type: type[Message], what: str, metrics: "ServiceMetrics",
+            warn: OnceEvery) -> Message | str:
+    """The message, or why it was rejected (counted and logged): bad bytes, or a robot id that is not the
+    key's (a message for one robot must not act on another)."""
+    try:
+        message = decode(payload, message_type)
+        if message.robot_id != robot_of(key):
+            raise DecodeError("robot_mismatch", f"{message.robot_id!r} sent on {key}")
+        return message
+    except (DecodeError, KeyExprError) as exc:
+        reason = getattr(exc, "reason", "bad_key")
+        metrics.rejected.labels(what, reason).inc()
+        if warn("reject", what, reason):
+            log.warning("message rejected", extra={"stream": what, "reason": reason, "detail": str(exc)[:300],
+                                                   "key": key})
+        return f"{reason}: {exc}"
+
+
 @dataclass(frozen=True)
 class _Route:
     stream: Stream | None
@@ -88,6 +106,7 @@ class ServiceContext:
         self._publishers: dict[tuple[str, Stream], Any] = {}  # zenoh.Publisher or zenoh.ext.AdvancedPublisher
         self._seq: dict[tuple[str, Stream], int] = {}  # per publisher: a gap in it is a lost message
         self._raw_publishers: dict[str, zenoh.Publisher] = {}
+        self._warn = OnceEvery(100)
         self._declared: list[Any] = []
         self.routers: list[APIRouter] = []
 
@@ -122,6 +141,12 @@ class ServiceContext:
                                      received_s=time.monotonic()))
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def decode(self, stream: Stream, key: str, payload: bytes) -> Message | None:
+        """Bytes a service kept from `subscribe_raw` (to decode only the newest, say), decoded and checked as
+        `subscribe` would have done; a rejection is counted and logged alike (None)."""
+        message = checked(payload, key, _STREAM_TYPES[stream], stream.path, self.metrics, self._warn)
+        return None if isinstance(message, str) else message
 
     def put_raw(self, key: str, payload: bytes) -> None:
         """Bytes on a key outside our contracts (velocity commands for a ROS 2 robot)."""
@@ -403,20 +428,7 @@ class ServiceRunner:
             self.metrics.lost.labels(stream.path).inc(gaps.lost - lost_before)
 
     def _decode(self, envelope: Envelope, message_type: type[Message], what: str) -> Message | str:
-        """The message, or why it was rejected (counted and logged): bad bytes, or a robot id that is not the
-        key's (a message for one robot must not act on another)."""
-        try:
-            message = decode(envelope.payload, message_type)
-            if message.robot_id != robot_of(envelope.key):
-                raise DecodeError("robot_mismatch", f"{message.robot_id!r} sent on {envelope.key}")
-            return message
-        except (DecodeError, KeyExprError) as exc:
-            reason = getattr(exc, "reason", "bad_key")
-            self.metrics.rejected.labels(what, reason).inc()
-            if self._warn("reject", what, reason):
-                log.warning("message rejected", extra={"stream": what, "reason": reason,
-                                                       "detail": str(exc)[:300], "key": envelope.key})
-            return f"{reason}: {exc}"
+        return checked(envelope.payload, envelope.key, message_type, what, self.metrics, self._warn)
 
     def _answer(self, envelope: Envelope) -> None:
         query: zenoh.Query = envelope.query
@@ -454,7 +466,8 @@ def service_main(name: str, make_shell: Callable[[Any], ServiceShell], settings_
 
 
 def _exit_now(service: str, signal_name: str) -> None:
-    log.error("service did not stop in time; exiting", extra={"signal": signal_name, "grace_s": STOP_GRACE_S})
+    log.error("service did not stop in time; exiting", extra={"service": service, "signal": signal_name,
+                                                               "grace_s": STOP_GRACE_S})
     logging.shutdown()
     os._exit(1)
 

@@ -22,8 +22,7 @@ from fastapi.responses import HTMLResponse, StreamingResponse
 from prometheus_client import Counter
 
 from shared.config import ConsoleSettings
-from shared.keys import ANY_ROBOT, KeyExprError, Stream, key_expr, liveliness_pattern, robot_of
-from shared.messages import DecodeError, Frame, decode
+from shared.keys import ANY_ROBOT, Stream, key_expr, liveliness_pattern, robot_of
 from shared.runner import ServiceContext, ServiceShell
 
 from .view import Views
@@ -32,8 +31,6 @@ log = logging.getLogger(__name__)
 
 WATCHED = (Stream.TASK, Stream.DETECTIONS, Stream.MAP_SNAPSHOT, Stream.FRONTIERS, Stream.SUBGOAL, Stream.CLUSTERS,
            Stream.SCORES, Stream.GOAL_SIGHTING, Stream.STATUS, Stream.RESULT)
-# the camera frames: kept as bytes, and only the newest decoded, when a snapshot is due
-LATEST_ONLY = {Stream.FRAME: Frame}
 WATCHER_GRACE_S = 5.0  # a page that asked this recently still counts as watching
 EVENT_POLL_S = 0.05  # how often an event stream looks for a newer snapshot
 EVENT_KEEPALIVE_S = 10.0
@@ -49,7 +46,8 @@ class ConsoleService(ServiceShell):
         self.sent_versions: dict[str, int] = {}
         self.last_snapshot_s: dict[str, float] = {}
         self.alive: dict[str, frozenset[str]] = {}  # robot: its services up; replaced whole by Zenoh's thread
-        self.pending: dict[tuple[str, Stream], bytes] = {}  # (robot, stream): the newest large message's bytes
+        # robot: the key and bytes of its newest camera frame, decoded only when a snapshot is due
+        self.pending_frames: dict[str, tuple[str, bytes]] = {}
         self.watching_until = 0.0  # monotonic time until which some page counts as watching
         self.page = resources.files("services.console").joinpath("console.html").read_text()
 
@@ -57,14 +55,11 @@ class ConsoleService(ServiceShell):
         self.ctx = ctx
         self.folded = Counter("lfg_console_messages_total", "Messages shown, by stream", ["stream"],
                               registry=ctx.registry)
-        self.refused = Counter("lfg_console_refused_total", "Large messages that did not decode", ["stream"],
-                               registry=ctx.registry)
         robot = self.settings.robots
         for stream in WATCHED:
             ctx.subscribe(stream, self._folder(stream), robot=robot, recovered=False)
         if self.settings.camera:
-            for stream in LATEST_ONLY:
-                ctx.subscribe_raw(key_expr(robot, stream), self._keeper(stream))
+            ctx.subscribe_raw(key_expr(robot, Stream.FRAME), self._keep_frame)
         ctx.keep(ctx.session.liveliness().declare_subscriber(liveliness_pattern(robot), self._on_liveliness,
                                                              history=True))
         router = APIRouter()
@@ -80,27 +75,14 @@ class ConsoleService(ServiceShell):
                 self.folded.labels(stream.path).inc()
         return fold
 
-    def _keeper(self, stream: Stream) -> Any:
-        def keep(payload: bytes, key: str) -> None:
-            try:
-                self.pending[(robot_of(key), stream)] = payload
-            except KeyExprError:
-                self.refused.labels(stream.path).inc()
-        return keep
+    def _keep_frame(self, payload: bytes, key: str) -> None:
+        self.pending_frames[robot_of(key)] = (key, payload)
 
-    def _decode_pending(self, robot: str) -> None:
-        for stream, message_type in LATEST_ONLY.items():
-            payload = self.pending.pop((robot, stream), None)
-            if payload is None:
-                continue
-            try:
-                message = decode(payload, message_type)
-                if message.robot_id != robot:
-                    raise DecodeError("robot_mismatch", f"{message.robot_id!r} sent on robot {robot!r}'s key")
-            except DecodeError:
-                self.refused.labels(stream.path).inc()
-                continue
-            self._folder(stream)(message)
+    def _decode_frame(self, robot: str) -> None:
+        key, payload = self.pending_frames.pop(robot, ("", b""))
+        frame = self.ctx.decode(Stream.FRAME, key, payload) if payload else None
+        if frame is not None:
+            self._folder(Stream.FRAME)(frame)
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:  # Zenoh's thread
         parts = str(sample.key_expr).split("/")  # lfg/<robot>/alive/<service>
@@ -111,11 +93,11 @@ class ConsoleService(ServiceShell):
 
     def tick(self, now_s: float) -> None:
         if now_s > self.watching_until:
-            return  # nobody is watching: nothing is decoded or drawn
-        for robot in {r for r, _ in self.pending} | set(self.views.views):
+            return  # nobody is watching: no frame is decoded and no snapshot drawn
+        for robot in set(self.pending_frames) | set(self.views.views):
             if now_s - self.last_snapshot_s.get(robot, 0.0) < 1.0 / self.settings.max_rate_hz:
                 continue
-            self._decode_pending(robot)
+            self._decode_frame(robot)
             view = self.views.views.get(robot)
             if view is None or self.sent_versions.get(robot) == view.version:
                 continue

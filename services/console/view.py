@@ -35,9 +35,10 @@ MAP_COLOURS = np.zeros((256, 3), dtype=np.uint8)  # BGR for cv2
 MAP_COLOURS[[UNKNOWN, FREE, OCCUPIED]] = [(60, 60, 60), (235, 235, 235), (20, 20, 20)]
 
 
-def _png(image: np.ndarray) -> str:
-    ok, data = cv2.imencode(".png", image)
-    return base64.b64encode(data.tobytes()).decode() if ok else ""
+def map_png(codes: np.ndarray) -> bytes:
+    """A PNG of occupancy codes as people look at maps: north (the world's +y) up, so the rows are flipped."""
+    _, data = cv2.imencode(".png", MAP_COLOURS[np.flipud(codes)])
+    return data.tobytes()
 
 
 def _jpeg(rgb: np.ndarray) -> str:
@@ -54,8 +55,7 @@ class RobotView:
     goal: str | None = None
     path: list[tuple[float, float]] = field(default_factory=list)
     pose: tuple[float, float, float] | None = None
-    grid: MapSnapshot | None = None
-    grid_codes: np.ndarray | None = None
+    map: dict[str, Any] | None = None  # the newest map snapshot, drawn once: what the page gets
     frontiers: Frontiers | None = None
     subgoal: Subgoal | None = None
     clusters: Clusters | None = None
@@ -91,9 +91,11 @@ class RobotView:
         # mapping's picture for people, every few steps and compressed: the grid itself would cost the bus
         # a second copy of its largest stream
         codes = cv2.imdecode(np.frombuffer(snapshot.occupancy_png, np.uint8), cv2.IMREAD_UNCHANGED)
-        if codes is not None and codes.ndim == 2:
-            self.grid = snapshot
-            self.grid_codes = codes
+        if codes is None or codes.ndim != 2:
+            return
+        placed = snapshot.grid.to_spec().window(snapshot.window_row, snapshot.window_col, *codes.shape)
+        self.map = {"png": base64.b64encode(map_png(codes)).decode(), "x0_m": placed.origin_x_m,
+                    "y0_m": placed.origin_y_m, "cell_m": placed.cell_m, "rows": placed.rows, "cols": placed.cols}
 
     def on_frontiers(self, frontiers: Frontiers) -> None:
         self.frontiers = frontiers
@@ -123,24 +125,12 @@ class RobotView:
 
     def snapshot(self, services_alive: list[str]) -> dict[str, Any]:
         return {"robot_id": self.robot_id, "version": self.version, "episode_id": self.episode_id,
-                "goal": self.goal, "pose": self.pose, "path": self.path, "map": self._map(),
+                "goal": self.goal, "pose": self.pose, "path": self.path, "map": self.map,
                 "frontiers": self._frontiers(), "subgoal": self._subgoal(), "clusters": self._clusters(),
                 "goal_points": self.goal_points, "camera": self._camera(), "reasoning": self.reasoning,
                 "scores_latency_s": self.scores_latency_s, "status": self._status(),
                 "result": self.result.model_dump(include=RESULT_FIELDS) if self.result else None,
                 "services_alive": services_alive}
-
-    def _map(self) -> dict[str, Any] | None:
-        grid, codes = self.grid, self.grid_codes
-        if grid is None or codes is None:
-            return None
-        info = grid.grid
-        rows, cols = codes.shape
-        # image row 0 is the top: the world's +y is up on the page, so the grid's rows are flipped
-        image = MAP_COLOURS[np.flipud(codes)]
-        return {"png": _png(image), "x0_m": info.origin_x_m + grid.window_col * info.cell_m,
-                "y0_m": info.origin_y_m + grid.window_row * info.cell_m, "cell_m": info.cell_m, "rows": rows,
-                "cols": cols}
 
     def _frontiers(self) -> list[dict[str, Any]]:
         if self.frontiers is None:

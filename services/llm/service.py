@@ -214,19 +214,17 @@ class LlmService(ServiceShell):
             return
         self._follow_episode(robot, message.episode_id)
         set_key = message.set_key()
-        if robot.goal_in_map:  # answered at no cost, all unscored: a planner that waits for it goes on at once
-            self._count_set(message.robot_id, "goal_in_map")
-            self._publish(_Job(message.robot_id, message.episode_id, message.frame_id, message.goal_category,
-                               set_key, [], [c.key for c in message.clusters]), SetScores([], [], []), asked=False)
-            return
         queued = [j.set_key for j in (robot.running, robot.waiting) if j is not None]
         if set_key in robot.answered or set_key in queued:
             return
-        all_keys = [c.key for c in message.clusters]
-        clusters = describe_clusters(message.clusters, self.settings.max_clusters,
-                                     self.settings.max_labels_per_cluster)
+        clusters = [] if robot.goal_in_map else describe_clusters(message.clusters, self.settings.max_clusters,
+                                                                  self.settings.max_labels_per_cluster)
         job = _Job(message.robot_id, message.episode_id, message.frame_id, message.goal_category, set_key,
-                   clusters, all_keys)
+                   clusters, [c.key for c in message.clusters])
+        if robot.goal_in_map:  # answered at no cost, all unscored: a planner that waits for it goes on at once
+            self._count_set(message.robot_id, "goal_in_map")
+            self._publish(job, SetScores([], [], []), asked=False)
+            return
         if not clusters:
             self._publish(job, SetScores([], [], []))
             return

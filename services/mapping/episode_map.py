@@ -7,13 +7,14 @@ it is UNKNOWN by construction.
 
 from __future__ import annotations
 
-import os
+import io
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from shared.files import write_whole
 from shared.geometry import GridSpec
 
 from .grid import MappingInputError, OccupancyGrid
@@ -42,14 +43,13 @@ class EpisodeMap:
 def save_map(m: EpisodeMap, path: Path) -> None:
     spec = m.grid.spec
     r0, r1, c0, c1 = m.known_box
-    partial = path.with_name(path.name + ".partial")
-    with partial.open("wb") as f:
-        np.savez(f, format=np.array([_FORMAT]), episode_id=np.array(m.episode_id), goal=np.array(m.goal or ""),
-                 counters=np.array([m.steps, m.last_frame_id], dtype=np.int64),
-                 spec=np.array([spec.origin_x_m, spec.origin_y_m, spec.cell_m, spec.rows, spec.cols], dtype=float),
-                 known_box=np.array(m.known_box, dtype=np.int64), window=m.grid.cells[r0:max(r0, r1), c0:max(c0, c1)],
-                 **{f"instances_{k}": v for k, v in m.instances.to_columns().items()})
-    os.replace(partial, path)
+    buffer = io.BytesIO()
+    np.savez(buffer, format=np.array([_FORMAT]), episode_id=np.array(m.episode_id), goal=np.array(m.goal or ""),
+             counters=np.array([m.steps, m.last_frame_id], dtype=np.int64),
+             spec=np.array([spec.origin_x_m, spec.origin_y_m, spec.cell_m, spec.rows, spec.cols], dtype=float),
+             known_box=np.array(m.known_box, dtype=np.int64), window=m.grid.cells[r0:max(r0, r1), c0:max(c0, c1)],
+             **{f"instances_{k}": v for k, v in m.instances.to_columns().items()})
+    write_whole(path, buffer.getvalue())
 
 
 def load_map(path: Path, *, merge_radius_m: float, cell_m: float, cells_per_side: int) -> EpisodeMap:

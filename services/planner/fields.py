@@ -32,10 +32,7 @@ class Inflation:
 
 def window_spec(grid: MapGrid, full_spec: GridSpec) -> GridSpec:
     """The placement of the grid message's occupancy window in the world."""
-    cell_m = full_spec.cell_m
-    rows, cols = grid.occupancy.shape
-    return GridSpec(full_spec.origin_x_m + grid.window_col * cell_m, full_spec.origin_y_m + grid.window_row * cell_m,
-                    cell_m, rows, cols)
+    return full_spec.window(grid.window_row, grid.window_col, *grid.occupancy.shape)
 
 
 def distance_field(window: np.ndarray, spec: GridSpec, pose: Pose2D, window_origin: tuple[int, int],

@@ -51,6 +51,7 @@ class RosCodec:
         self.key_style = key_style
         self.namespace = ros_topic(namespace).strip("/") if namespace else ""
         self.domain_id = domain_id
+        self._keys: dict[tuple[str, str], str] = {}  # the bridge puts on the same few keys at 20 Hz
 
     def encode(self, message: Any) -> bytes:
         return bytes(self.store.serialize_cdr(message, message.__msgtype__))
@@ -65,10 +66,12 @@ class RosCodec:
 
     def key(self, topic: str, msgtype: str) -> str:
         """The Zenoh key the topic's messages travel on (the namespace, if any, goes in front)."""
-        name = ros_topic(topic).strip("/")
-        if self.namespace and not topic.startswith("/"):  # ROS puts the namespace before relative names only
-            name = f"{self.namespace}/{name}"
-        return KEY_STYLES[self.key_style].key(self, name, msgtype)
+        if (topic, msgtype) not in self._keys:
+            name = ros_topic(topic).strip("/")
+            if self.namespace and not topic.startswith("/"):  # ROS puts the namespace before relative names only
+                name = f"{self.namespace}/{name}"
+            self._keys[(topic, msgtype)] = KEY_STYLES[self.key_style].key(self, name, msgtype)
+        return self._keys[(topic, msgtype)]
 
     def dds_type_name(self, msgtype: str) -> str:
         package, kind, name = msgtype.split("/")

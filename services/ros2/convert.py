@@ -132,6 +132,15 @@ def point(codec: RosCodec, x: float, y: float, z: float = 0.0) -> Any:
     return codec.types["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=float(z))
 
 
+def image(codec: RosCodec, array: np.ndarray, encoding: str, stamp: float, frame_id: str) -> Any:
+    """A sensor_msgs/Image of an [H, W] or [H, W, C] array in its machine's byte order (little-endian)."""
+    height = array.shape[0]
+    data = np.ascontiguousarray(array).view(np.uint8).reshape(-1)
+    return codec.types["sensor_msgs/msg/Image"](header=header(codec, stamp, frame_id), height=height,
+                                                width=array.shape[1], encoding=encoding, is_bigendian=0,
+                                                step=data.size // height, data=data)
+
+
 def twist(codec: RosCodec, linear_mps: float, angular_rps: float) -> Any:
     vector = codec.types["geometry_msgs/msg/Vector3"]
     return codec.types["geometry_msgs/msg/Twist"](linear=vector(x=float(linear_mps), y=0.0, z=0.0),

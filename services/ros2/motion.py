@@ -13,15 +13,15 @@ from dataclasses import dataclass
 from typing import Literal
 
 from shared.actions import Action
-from shared.geometry import Pose2D
+from shared.geometry import FORWARD_STEP_M, TURN_DEG, Pose2D
 
 Outcome = Literal["done", "timed_out"]
 
 
 @dataclass(frozen=True)
 class MotionLimits:
-    forward_step_m: float = 0.25
-    turn_deg: float = 30.0
+    forward_step_m: float = FORWARD_STEP_M
+    turn_deg: float = TURN_DEG
     max_linear_mps: float = 0.25
     max_angular_rps: float = 0.6
     min_linear_mps: float = 0.03  # below this a base may not move at all

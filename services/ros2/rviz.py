@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from shared.geometry import GridSpec
 from shared.messages import Clusters, ClusterScore, Frontiers, MapGrid, Subgoal
 
 from .codec import RosCodec
@@ -18,9 +17,7 @@ FRONTIER_COLOUR, SUBGOAL_COLOUR, CLUSTER_COLOUR = (0.1, 0.5, 1.0), (0.1, 0.9, 0.
 
 def map_message(codec: RosCodec, grid: MapGrid, stamp: float, frame_id: str) -> Any:
     """The window of known cells, placed where it lies in the world."""
-    info = grid.grid
-    spec = GridSpec(info.origin_x_m + grid.window_col * info.cell_m, info.origin_y_m + grid.window_row * info.cell_m,
-                    info.cell_m, *grid.occupancy.shape)
+    spec = grid.grid.to_spec().window(grid.window_row, grid.window_col, *grid.occupancy.shape)
     return occupancy_grid(codec, grid.occupancy, spec, stamp, frame_id)
 
 

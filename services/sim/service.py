@@ -38,6 +38,7 @@ from services.sim.world import World
 from services.sim.worlds import WorldRequestError, load_world, seeded
 from shared.actions import Action
 from shared.config import SimSettings
+from shared.files import write_whole
 from shared.geometry import Pose2D
 from shared.keys import EPISODE_CONTROL, Stream
 from shared.messages import (
@@ -215,9 +216,7 @@ class SimService(ServiceShell):
                  "pose": [ep.pose.x_m, ep.pose.y_m, ep.pose.yaw_rad], "frame_id": ep.frame_id, "step": ep.step,
                  "path_length_m": ep.path_length_m, "collisions": ep.collisions,
                  "geodesic_start_m": ep.geodesic_start_m}
-        partial = path.with_name(path.name + ".partial")
-        partial.write_text(json.dumps(state))
-        os.replace(partial, path)
+        write_whole(path, json.dumps(state).encode())
 
     def _resume(self) -> None:
         """At start: go on with the episode a sim before this one left running (LFG_SIM_STATE_PATH)."""
