@@ -34,7 +34,12 @@ def add_eval(sub: Subparsers) -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/eval")
-    p.add_argument("--topology", choices=["processes", "inproc"], default="processes")
+    p.add_argument("--topology", choices=["processes", "inproc"], default=None,
+                   help="each service in its own process (the default here) or all on threads of one process (the "
+                        "default on a cluster: a worker that dies takes its whole stack with it)")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="run the episodes on the workers of the Dask cluster whose scheduler is at ADDRESS "
+                        "(tcp://HOST:PORT; docs/evaluation.md, \"On a cluster\"); rows still go to OUT")
     p.add_argument("--cluster-threshold-m", type=float, default=None, help="default: the mapping setting (3 m)")
     p.add_argument("--scores-wait-s", type=float, default=10.0,
                    help="lockstep: how long a step may wait for the scores of a new cluster set")
@@ -112,8 +117,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         methods = parse_methods(args.methods, args.cluster_threshold_m, args.rule)
         houses = _houses_dir(args)
         jobs = episode_jobs(args.world, args.episodes, args.seed, houses)
+        topology = args.topology or ("inproc" if args.cluster else "processes")
         run_eval(methods, jobs, out, houses_dir=houses, scores_wait_s=args.scores_wait_s, max_steps=args.max_steps,
-                 topology=args.topology, plot_episodes=args.plot_episodes, turn=args.turn)
+                 topology=topology, plot_episodes=args.plot_episodes, turn=args.turn, cluster=args.cluster)
     except EvalError as exc:
         raise SystemExit(f"lfg eval: {exc}") from None
     report = write_report(out / "results.jsonl", out, title=f"LFG-Nav eval: {args.world}, {len(jobs)} episodes")

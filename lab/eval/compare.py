@@ -20,6 +20,7 @@ IGNORED_FIELDS: dict[str, str] = {
     "wall_s": "the episode's time on the clock: the machine's speed and load",
     "code_version": "the commit the rows ran on: what a refactor changes by definition",
     "topology": "processes or inproc: how the services were hosted, not what they decided",
+    "worker": "the cluster worker that ran the episode (lfg eval --cluster); absent from a local run's rows",
     # a cluster set answered from the run folder's LLM cache costs no request and no token and counts as a hit
     # (shared/messages.py), so these three follow what earlier episodes, and other methods of the same scorer
     # (the cache is keyed by variant: greedy-random reuses random's answers), had cached in that folder

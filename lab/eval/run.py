@@ -39,8 +39,9 @@ log = logging.getLogger(__name__)
 def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *, houses_dir: Path | None = None,
              scores_wait_s: float = 10.0, max_steps: int = 500, extra_env: dict[str, str] | None = None,
              episode_timeout_s: float = 3600.0, topology: str = "processes", plot_episodes: int = 3,
-             turn: int | None = None) -> ResultsLog:
-    """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method and turn."""
+             turn: int | None = None, cluster: str | None = None) -> ResultsLog:
+    """Run every (method, episode) not yet in OUT/results.jsonl, one stack per method and turn; with `cluster`
+    (a Dask scheduler's address) on that cluster's workers instead (lab/eval/cluster.py, no trajectory plots)."""
     if turn is not None and turn < 1:
         raise EvalError(f"--turn is a number of episodes, at least 1, not {turn}")  # checked before any stack starts
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -51,6 +52,11 @@ def run_eval(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path, *
         lock.close()
         raise EvalError(f"another lfg eval is writing {out_dir}: two would run the same jobs twice") from None
     try:
+        if cluster is not None:
+            from lab.eval.cluster import run_on_cluster
+
+            return run_on_cluster(cluster, methods, jobs, out_dir, houses_dir, scores_wait_s, max_steps, extra_env,
+                                  episode_timeout_s, topology, turn)
         return _run_locked(methods, jobs, out_dir, houses_dir, scores_wait_s, max_steps, extra_env,
                            episode_timeout_s, topology, plot_episodes, turn)
     finally:
@@ -64,53 +70,81 @@ def _run_locked(methods: list[EvalMethod], jobs: list[EpisodeJob], out_dir: Path
     total = len(methods) * len(jobs)
     progress = tqdm(total=total, initial=sum(1 for m in methods for j in jobs if (m.label, j.key) in results.done),
                     desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True)
+    plot_jobs = {j.key for j in jobs[:plot_episodes]}
     try:
         for m, pending in pending_turns(methods, jobs, results, turn):
-            # a request to the embedded model may queue behind others on 2 shared cores: a 30 s HTTP timeout
-            # would fail it, leave clusters unscored and make the episode depend on timing
-            # a benchmark measures the method, so the robot's spending limit is off (LFG_LLM_MAX_SETS_PER_MIN)
-            env = {"LFG_LOG_LEVEL": "WARNING", "LFG_LLM_MAX_SETS_PER_MIN": "0", **scores_wait_env(scores_wait_s),
-                   "LFG_LLM_TIMEOUT_S": os.environ.get("LFG_LLM_TIMEOUT_S", str(max(30.0, scores_wait_s))),
-                   "LFG_LLM_CACHE_PATH": str((out_dir / "llm-cache.sqlite").resolve()), **(extra_env or {}),
-                   **m.env()}
-            if houses_dir is not None and jobs[0].world == "gibson":
-                env["LFG_SIM_GIBSON_DIR"] = str(houses_dir.resolve())
-            if houses_dir is not None and jobs[0].world == "file":  # the sim opens house files only there
-                env["LFG_SIM_HOUSE_DIRS"] = str(houses_dir.resolve())
-            _run_method(m, pending, env, results, progress, houses_dir, max_steps, episode_timeout_s, out_dir,
-                        topology, plot_jobs={j.key for j in jobs[:plot_episodes]})
+            env = method_env(m, jobs[0].world, houses_dir, scores_wait_s, out_dir / "llm-cache.sqlite", extra_env)
+            log_dir = out_dir / "logs" / m.label.replace("@", "-at-")
+            with MethodRunner(m, env, houses_dir, max_steps, episode_timeout_s, topology, log_dir) as runner:
+                for job in pending:
+                    results.append(runner.run(job, out_dir if job.key in plot_jobs else None))
+                    progress.update(1)
+                    progress.set_postfix_str(_running_success(results.rows))
     finally:
         progress.close()
     return results
 
 
-def _run_method(m: EvalMethod, pending: list[EpisodeJob], env: dict[str, str], results: ResultsLog,
-                progress: tqdm, houses_dir: Path | None, max_steps: int, episode_timeout_s: float,
-                out_dir: Path, topology: str, plot_jobs: set[str]) -> None:
-    robot = f"eval-{re.sub(r'[^a-z0-9-]', '-', m.label)}"
-    if topology == "inproc":
-        from lab.inproc import InprocStack
+def method_env(m: EvalMethod, world: str, houses_dir: Path | None, scores_wait_s: float, llm_cache: Path,
+               extra_env: dict[str, str] | None = None) -> dict[str, str]:
+    """The settings of the stack that runs one method's episodes."""
+    # a request to the embedded model may queue behind others on 2 shared cores: a 30 s HTTP timeout
+    # would fail it, leave clusters unscored and make the episode depend on timing
+    # a benchmark measures the method, so the robot's spending limit is off (LFG_LLM_MAX_SETS_PER_MIN)
+    env = {"LFG_LOG_LEVEL": "WARNING", "LFG_LLM_MAX_SETS_PER_MIN": "0", **scores_wait_env(scores_wait_s),
+           "LFG_LLM_TIMEOUT_S": os.environ.get("LFG_LLM_TIMEOUT_S", str(max(30.0, scores_wait_s))),
+           "LFG_LLM_CACHE_PATH": str(llm_cache.resolve()), **(extra_env or {}), **m.env()}
+    if houses_dir is not None and world == "gibson":
+        env["LFG_SIM_GIBSON_DIR"] = str(houses_dir.resolve())
+    if houses_dir is not None and world == "file":  # the sim opens house files only there
+        env["LFG_SIM_HOUSE_DIRS"] = str(houses_dir.resolve())
+    return env
 
-        stack = InprocStack(robot, env)
-    else:
-        stack = Stack.on_free_ports(robot, env=env, log_dir=out_dir / "logs" / m.label.replace("@", "-at-"))
-    with stack:
-        stack.ensure(m.services, timeout_s=120)
-        session = open_session([stack.router_endpoint], timeout_s=30)
-        camera = _sim_camera(env)  # the truth counts the goal instances the sim's camera can see
-        oracle, audit = _listeners(m, session, stack.robot_id, camera)
+
+class MethodRunner:
+    """One method's stack, its client session and its oracle and score audit: episodes, one row each.
+
+    `lfg eval` opens one per method and turn; a cluster worker keeps one open across the episodes it is given."""
+
+    def __init__(self, m: EvalMethod, env: dict[str, str], houses_dir: Path | None, max_steps: int,
+                 episode_timeout_s: float, topology: str, log_dir: Path) -> None:
+        self.method, self.env, self.houses_dir = m, env, houses_dir
+        self.max_steps, self.episode_timeout_s, self.topology = max_steps, episode_timeout_s, topology
+        robot = f"eval-{re.sub(r'[^a-z0-9-]', '-', m.label)}"
+        if topology == "inproc":
+            from lab.inproc import InprocStack
+
+            self.stack = InprocStack(robot, env)
+        else:
+            self.stack = Stack.on_free_ports(robot, env=env, log_dir=log_dir)
+        self.session = self.oracle = self.audit = None
+        self.camera = _sim_camera(env)  # the truth counts the goal instances the sim's camera can see
+
+    def __enter__(self) -> "MethodRunner":
         try:
-            for job in pending:
-                plot_dir = out_dir if job.key in plot_jobs else None
-                results.append(_run_job(m, job, session, stack.robot_id, oracle, audit, camera, houses_dir,
-                                        max_steps, episode_timeout_s, topology, plot_dir))
-                progress.update(1)
-                progress.set_postfix_str(_running_success(results.rows))
-        finally:
-            for listener in (oracle, audit):
-                if listener is not None:
-                    listener.close()
-            session.close()
+            self.stack.ensure(self.method.services, timeout_s=120)
+            self.session = open_session([self.stack.router_endpoint], timeout_s=30)
+            self.oracle, self.audit = _listeners(self.method, self.session, self.stack.robot_id, self.camera)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for listener in (self.oracle, self.audit):
+            if listener is not None:
+                listener.close()
+        if self.session is not None:
+            self.session.close()
+        self.oracle = self.audit = self.session = None
+        self.stack.stop()
+
+    def run(self, job: EpisodeJob, plot_dir: Path | None = None) -> dict[str, Any]:
+        return _run_job(self.method, job, self.session, self.stack.robot_id, self.oracle, self.audit, self.camera,
+                        self.houses_dir, self.max_steps, self.episode_timeout_s, self.topology, plot_dir)
 
 
 def _listeners(m: EvalMethod, session, robot: str, camera: CameraModel) -> tuple[Any, Any]:
