@@ -156,12 +156,14 @@ eval-rules-curve: $(STAMP)
 		--results runs/eval/procedural runs/eval/rules-procedural runs/eval/gibson runs/eval/rules-gibson runs/eval/rich \
 		--auc runs/eval/rules-auc.jsonl --title "LFG-Nav: paired differences against FBE by score AUC, per rule"
 
-# episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, 20 with
-# processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)
+# episodes per minute with each topology (from the results' wall_s): 100 FBE episodes inproc, the first 40 of
+# them with processes, and lfg with the embedded model (minutes per episode: LFG_EPISODES of them)
 LFG_EPISODES ?= 2
+# processes run the first PROCESSES_EPISODES of inproc's 100; eval-speed compares the topologies on those
+PROCESSES_EPISODES ?= 40
 bench-eval: $(STAMP)
 	$(PY) -m lab.cli eval --methods fbe --episodes 100 --out runs/bench/eval-inproc --topology inproc
-	$(PY) -m lab.cli eval --methods fbe --episodes 20 --out runs/bench/eval-processes --topology processes
+	$(PY) -m lab.cli eval --methods fbe --episodes $(PROCESSES_EPISODES) --out runs/bench/eval-processes --topology processes
 	$(PY) -m lab.cli eval --methods lfg --episodes $(LFG_EPISODES) --scores-wait-s $(LLM_WAIT_S) \
 		--out runs/bench/eval-lfg-inproc --topology inproc
 	$(PY) -m lab.cli eval --methods lfg --episodes $(LFG_EPISODES) --scores-wait-s $(LLM_WAIT_S) \

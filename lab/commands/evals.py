@@ -15,7 +15,8 @@ from services.sim.worlds import WORLDS
 
 
 def add_eval_speed(sub: Subparsers) -> None:
-    p = sub.add_parser("eval-speed", help="episodes per minute per method and topology of finished evals")
+    p = sub.add_parser("eval-speed", help="episodes per minute per method and topology of finished evals, and "
+                                          "processes over inproc on the episodes both ran")
     p.add_argument("dirs", nargs="+", help="eval output folders (each with a results.jsonl)")
     p.set_defaults(fn=_cmd_eval_speed)
 
@@ -99,11 +100,16 @@ def _houses_dir(args: argparse.Namespace) -> Path | None:
 
 def _cmd_eval_speed(args: argparse.Namespace) -> int:
     from lab.eval.results import load_results
-    from lab.eval.summary import speed_table
+    from lab.eval.summary import speed_table, topology_ratios
 
+    every = []
     for folder in args.dirs:
-        for line in speed_table(load_results(Path(folder) / "results.jsonl")):
+        rows = load_results(Path(folder) / "results.jsonl")
+        every += rows
+        for line in speed_table(rows):
             print(json.dumps({"out": folder, **line}), flush=True)
+    for line in topology_ratios(every):
+        print(json.dumps({"compared": "processes/inproc", **line}), flush=True)
     return 0
 
 

@@ -111,6 +111,30 @@ def speed_table(rows: Sequence[dict]) -> list[dict[str, Any]]:
     return table
 
 
+def topology_ratios(rows: Sequence[dict]) -> list[dict[str, Any]]:
+    """Per method run under both topologies: processes' episodes per minute over inproc's, on the episodes both
+    ran (the first episodes of a set are not its average: compare the same ones), and how many of them took the
+    same number of steps (a lockstep episode should not depend on the topology)."""
+    walls: dict[tuple[str, str], dict[str, dict]] = {}
+    for row in rows:
+        if "wall_s" in row and "steps" in row and "job" in row:
+            walls.setdefault((str(row["method"]), str(row.get("topology"))), {})[row["job"]] = row
+    table = []
+    for method in dict.fromkeys(m for m, _ in walls):
+        inproc, processes = walls.get((method, "inproc"), {}), walls.get((method, "processes"), {})
+        shared = [job for job in inproc if job in processes]
+        if not shared:
+            continue
+        inproc_s = sum(float(inproc[j]["wall_s"]) for j in shared)
+        processes_s = sum(float(processes[j]["wall_s"]) for j in shared)
+        table.append({"method": method, "episodes": len(shared),
+                      "inproc_episodes_per_min": round(60 * len(shared) / inproc_s, 2),
+                      "processes_episodes_per_min": round(60 * len(shared) / processes_s, 2),
+                      "processes_over_inproc": round(inproc_s / processes_s, 3),
+                      "same_steps": sum(inproc[j]["steps"] == processes[j]["steps"] for j in shared)})
+    return table
+
+
 def _prompt_tokens(group: list[dict]) -> float | None:
     """Mean prompt tokens an episode, over the rows that count them apart (None before they did)."""
     counted = [r for r in group if "llm_prompt_tokens" in r]

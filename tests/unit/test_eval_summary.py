@@ -119,3 +119,17 @@ def test_speed_is_episodes_per_minute_of_the_episodes_own_time():
     assert table["fbe", "inproc"]["episodes_per_min"] == 20.0 and table["fbe", "inproc"]["steps_per_s"] == 50.0
     assert table["fbe", "inproc"]["minutes_per_100_episodes"] == 5.0
     assert table["lfg", "processes"]["episodes_per_min"] == 0.1 and table["lfg", "processes"]["episodes"] == 1
+
+
+def test_topologies_are_compared_on_the_episodes_both_ran_only():
+    from lab.eval.summary import topology_ratios
+
+    # inproc ran 4 episodes, the first two long; processes only those two, 10% slower each
+    inproc = [make_row("fbe", "h1", i, True) | {"topology": "inproc", "wall_s": w, "steps": s, "job": f"h1|{i}"}
+              for i, (w, s) in enumerate([(10.0, 400), (10.0, 400), (1.0, 40), (1.0, 40)])]
+    processes = [make_row("fbe", "h1", i, True) | {"topology": "processes", "wall_s": 11.0, "steps": s,
+                                                   "job": f"h1|{i}"} for i, s in enumerate([400, 399])]
+    lone = make_row("lfg", "h1", 0, True) | {"topology": "inproc", "wall_s": 9.0, "steps": 9, "job": "h1|0"}
+    [ratio] = topology_ratios(inproc + processes + [lone])
+    assert ratio["method"] == "fbe" and ratio["episodes"] == 2 and ratio["same_steps"] == 1
+    assert ratio["processes_over_inproc"] == round(20 / 22, 3)  # over all four inproc episodes it would be 0.5
