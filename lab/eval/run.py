@@ -108,7 +108,7 @@ class MethodRunner:
 
     def __init__(self, m: EvalMethod, env: dict[str, str], houses_dir: Path | None, max_steps: int,
                  episode_timeout_s: float, topology: str, log_dir: Path) -> None:
-        self.method, self.env, self.houses_dir = m, env, houses_dir
+        self.method, self.houses_dir = m, houses_dir
         self.max_steps, self.episode_timeout_s, self.topology = max_steps, episode_timeout_s, topology
         robot = f"eval-{re.sub(r'[^a-z0-9-]', '-', m.label)}"
         if topology == "inproc":
