@@ -262,7 +262,7 @@ class MappingSettings(ServiceSettings):
 
 
 PlannerPolicy = Literal["fbe", "lfg", "greedy"]
-PlannerRule = Literal["paper", "robust"]  # the rows of services/planner/scoring.py's RULES
+PlannerRule = Literal["paper", "robust", "consensus"]  # the rows of services/planner/scoring.py's RULES
 
 
 class PlannerSettings(ServiceSettings):

@@ -18,6 +18,7 @@ leave nearest-frontier exploration unchanged.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -78,9 +79,10 @@ def frontier_score(dist_m: float, pos: float, neg: float, cluster_dist_m: float,
 
 
 def frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
-                    params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None) -> np.ndarray:
+                    params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None,
+                    cluster_neg: np.ndarray | None = None) -> np.ndarray:
     """frontier_score over arrays of frontiers; NaN pos/neg (cluster not scored yet) count as 0.
-    (cluster_pos: unused here; the robust rule's reference.)"""
+    (cluster_pos, cluster_neg: every cluster's scores, which the other rules read; unused here.)"""
     dist_m = np.asarray(dist_m, dtype=np.float64)
     language = params.w_pos * np.nan_to_num(np.asarray(pos, dtype=np.float64), nan=0.0) \
         - params.w_neg * np.nan_to_num(np.asarray(neg, dtype=np.float64), nan=0.0)
@@ -89,8 +91,8 @@ def frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluste
 
 
 def robust_frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
-                           params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None
-                           ) -> np.ndarray:
+                           params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None,
+                           cluster_neg: np.ndarray | None = None) -> np.ndarray:
     """h(f) = trust bonus_m (draw(f) - w_neg / w_pos out(f)) - dist(f), for f's cluster if scored and within delta
     (draw = out = 0 for the other frontiers). draw in [0, 1] is its pos over the range of cluster_pos, the pos of
     every scored cluster (default: those of the frontiers'), 0 at the lowest and everywhere when they do not
@@ -109,8 +111,32 @@ def robust_frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray,
     return params.trust * params.robust_bonus_m * (draw - params.w_neg / params.w_pos * out) - dist_m
 
 
+def poll_agreement(pos: np.ndarray, neg: np.ndarray) -> float:
+    """How well the positive and the negative poll tell the same story over the scored clusters: minus the
+    correlation of pos and neg, clipped to [0, 1]. A model that knows says "search here" where it does not say
+    "avoid", so the two run opposite (1); polls that know nothing are unrelated (about 0), and ones that favour
+    the same clusters in both (a position bias) agree in nothing (0). 1 where there is nothing to disagree about
+    (fewer than two scored clusters, or either poll the same for all)."""
+    pos, neg = np.asarray(pos, dtype=np.float64), np.asarray(neg, dtype=np.float64)
+    both = np.isfinite(pos) & np.isfinite(neg)
+    pos, neg = pos[both], neg[both]
+    if pos.size < 2 or np.ptp(pos) == 0.0 or np.ptp(neg) == 0.0:
+        return 1.0
+    return float(np.clip(-np.corrcoef(pos, neg)[0, 1], 0.0, 1.0))
+
+
+def consensus_frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
+                              params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None,
+                              cluster_neg: np.ndarray | None = None) -> np.ndarray:
+    """The robust rule with its trust scaled by poll_agreement over every scored cluster (default: the
+    frontiers'): the robot follows the scores only as far as the two polls agree."""
+    agreement = poll_agreement(pos if cluster_pos is None else cluster_pos, neg if cluster_neg is None else cluster_neg)
+    return robust_frontier_scores(dist_m, pos, neg, cluster_dist_m,
+                                  dataclasses.replace(params, trust=params.trust * agreement), cluster_pos)
+
+
 # the rules that turn language scores into h(f), by PlannerSettings.rule
-RULES = {"paper": frontier_scores, "robust": robust_frontier_scores}
+RULES = {"paper": frontier_scores, "robust": robust_frontier_scores, "consensus": consensus_frontier_scores}
 
 
 def choose_frontier(
@@ -148,7 +174,8 @@ def choose_frontier(
         cluster_dist = np.where(reachable, np.sqrt(gap2[np.arange(n_frontiers), nearest]), np.inf)
         frontier_pos, frontier_neg = pos[nearest], neg[nearest]
     rule = RULES[params.rule]
-    h = np.where(reachable, rule(frontier_dist, frontier_pos, frontier_neg, cluster_dist, params, pos), -np.inf)
+    h = np.where(reachable, rule(frontier_dist, frontier_pos, frontier_neg, cluster_dist, params, pos, neg),
+                 -np.inf)
     index = int(np.argmax(h))  # first maximum: lower index wins ties
     cluster_index = int(nearest[index]) if cluster_dist[index] < params.delta_m else -1
     return FrontierChoice(

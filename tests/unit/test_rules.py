@@ -136,3 +136,38 @@ def test_a_warmup_lets_the_trust_grow_with_the_path_and_leaves_it_whole_without_
     h = robust_frontier_scores(np.array([1.0, 3.0]), np.array([0.0, 1.0]), np.array([1.0, 0.0]),
                                np.array([0.5, 0.5]), start)
     assert int(np.argmax(h)) == 0
+
+
+# ------------------------------------------------------------------------------------------------ consensus
+
+CONSENSUS = ScoringParams(rule="consensus")
+
+
+def test_polls_agree_as_far_as_pos_and_neg_run_opposite():
+    from services.planner.scoring import poll_agreement
+
+    pos = np.array([0.9, 0.1, 0.5, 0.2])
+    assert poll_agreement(pos, 1.0 - pos) == pytest.approx(1.0)  # "search here" exactly where not "avoid"
+    assert poll_agreement(pos, pos) == 0.0  # the same clusters favoured in both: a bias, not knowledge
+    rng = np.random.default_rng(0)
+    unrelated = [poll_agreement(rng.random(40), rng.random(40)) for _ in range(200)]
+    assert np.mean(unrelated) < 0.15  # polls that know nothing are unrelated
+    assert poll_agreement(np.array([0.3]), np.array([0.6])) == 1.0  # nothing to disagree about
+    assert poll_agreement(np.array([0.3, 0.3, np.nan]), np.array([0.1, 0.9, 0.5])) == 1.0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_consensus_follows_agreeing_polls_as_robust_does_and_disagreeing_ones_not_at_all(seed):
+    rng = np.random.default_rng(300 + seed)
+    dist, cluster_dist = _frontiers(rng, 12)
+    dist[0] = rng.uniform(0.5, 30.0)
+    pos = rng.random(12)
+    agreeing = RULES["consensus"](dist, pos, 1.0 - pos, cluster_dist, CONSENSUS)
+    assert np.allclose(agreeing, robust_frontier_scores(dist, pos, 1.0 - pos, cluster_dist, ROBUST))
+    same = RULES["consensus"](dist, pos, pos, cluster_dist, CONSENSUS)  # agreement 0: FBE
+    assert int(np.argmax(same)) == int(np.argmax(-dist))
+    # whatever the scores, no unreachable frontier and no detour past the robust rule's bound
+    neg = rng.random(12)
+    chosen = int(np.argmax(RULES["consensus"](dist, pos, neg, cluster_dist, CONSENSUS)))
+    assert np.isfinite(dist[chosen])
+    assert dist[chosen] <= np.min(dist) + CONSENSUS.robust_bonus_m * (1.0 + CONSENSUS.w_neg / CONSENSUS.w_pos)
