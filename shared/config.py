@@ -276,7 +276,8 @@ class PlannerSettings(ServiceSettings):
     w_neg: float = 150.0
     delta_m: float = Field(2.0, ge=0, description="language influence threshold")
     rule: PlannerRule = Field("paper", description="how scores enter h(f): paper (w_pos pos - w_neg neg metres "
-                              "of bonus) or robust (a bounded preference; docs/method.md, \"Planner rules\")")
+                              "of bonus), robust (a bounded preference) or consensus (robust, as far as the two "
+                              "polls agree); docs/method.md, \"Planner rules\"")
     robust_bonus_m: float = Field(10.0, ge=0, description="robust: the best-scored cluster's frontiers' bonus "
                                   "in metres at full trust")
     robust_trust_decay: float = Field(0.5, ge=0, le=1, description="robust: the trust left after each cluster "

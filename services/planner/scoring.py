@@ -13,7 +13,8 @@ bounded bonus that the search's own evidence can take away: pos draws the robot 
 lies between the scored clusters' lowest and highest (at most `trust * bonus_m` metres), neg only rules out,
 and the trust (memory.py) halves with each cluster that drew the robot off the nearest frontier and turned
 out, seen all around, not to hold the goal. Scores that do not tell the clusters apart and rule nothing out
-leave nearest-frontier exploration unchanged.
+leave nearest-frontier exploration unchanged. The `consensus` rule is the robust one with the trust also scaled
+by how well the positive and the negative poll agree (poll_agreement): polls that know nothing steer nothing.
 """
 
 from __future__ import annotations
