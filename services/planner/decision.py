@@ -213,7 +213,7 @@ class Decider:
         cells = [unexhausted(f.cells, full_spec, memory.exhausted_targets, self.params.target_reached_m) - origin
                  for f in frontiers.frontiers]
         choose = FRONTIER_CHOICE[self.params.policy]
-        scoring = dataclasses.replace(self.params.scoring,
+        scoring = dataclasses.replace(self.params.scoring, agreement=scores.agreement,
                                       trust=memory.language_trust(self.params.trust_decay, self.params.warmup_m))
         for tight in (False, True):
             field = fields.get(tight)

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from services.planner.scoring import poll_agreement
 from shared.messages import Clusters, Scores
 
 MAX_EMBEDDED_LABELS = 10  # per cluster, as the llm service shows them
@@ -30,11 +31,13 @@ def combined_scores(llm: Score | None, local: Score | None, llm_weight: float) -
 
 @dataclass(frozen=True)
 class ClusterScores:
-    """The clusters of a step as h(f) takes them: centres [C, 2] (m) with pos, neg [C], NaN where unscored."""
+    """The clusters of a step as h(f) takes them: centres [C, 2] (m) with pos, neg [C], NaN where unscored, and
+    the agreement of the episode's two polls so far (ScoreBook.poll_agreement)."""
 
     centers: np.ndarray
     pos: np.ndarray
     neg: np.ndarray
+    agreement: float = 1.0
 
     @classmethod
     def none(cls) -> ClusterScores:
@@ -111,7 +114,19 @@ class ScoreBook:
             both = combined_scores(self.scores.get(cluster.key), self.local_scores.get(cluster.key), llm_weight)
             if both is not None:
                 pos[i], neg[i] = both
-        return ClusterScores(centers, pos, neg)
+        return ClusterScores(centers, pos, neg, self.poll_agreement(llm_weight))
+
+    def poll_agreement(self, llm_weight: float) -> float:
+        """scoring.poll_agreement over every cluster scored this episode, those that have since gained a label
+        included: each is one more answer of the same polls, so the evidence grows with the episode."""
+        remote, local = dict(self.scores), dict(self.local_scores)
+        keys = sorted(set(remote) | set(local))  # sorted: the same sums in the same order, every run
+        scored = [combined_scores(remote.get(k), local.get(k), llm_weight) for k in keys]
+        scored = [s for s in scored if s is not None]
+        if not scored:
+            return 1.0
+        pos, neg = np.array(scored, dtype=np.float64).T
+        return poll_agreement(pos, neg)
 
     def listing(self, llm_weight: float, limit: int) -> list[dict[str, Any]]:
         """Every key's scores in use and their source (llm, embedding or both), sorted by key, at most limit.

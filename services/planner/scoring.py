@@ -14,7 +14,8 @@ lies between the scored clusters' lowest and highest (at most `trust * bonus_m` 
 and the trust (memory.py) halves with each cluster that drew the robot off the nearest frontier and turned
 out, seen all around, not to hold the goal. Scores that do not tell the clusters apart and rule nothing out
 leave nearest-frontier exploration unchanged. The `consensus` rule is the robust one with the trust also scaled
-by how well the positive and the negative poll agree (poll_agreement): polls that know nothing steer nothing.
+by how well the positive and the negative poll have agreed over the episode (poll_agreement): polls that know
+nothing steer nothing.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class ScoringParams:
     rule: str = "paper"  # a row of RULES
     robust_bonus_m: float = ROBUST_BONUS_M
     trust: float = 1.0  # robust: in [0, 1], the search's evidence for the scores so far (memory.py)
+    agreement: float = 1.0  # consensus: in [0, 1], how well the episode's two polls agree (scorebook.py)
 
 
 @dataclass(frozen=True)
@@ -80,10 +82,9 @@ def frontier_score(dist_m: float, pos: float, neg: float, cluster_dist_m: float,
 
 
 def frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
-                    params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None,
-                    cluster_neg: np.ndarray | None = None) -> np.ndarray:
+                    params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None) -> np.ndarray:
     """frontier_score over arrays of frontiers; NaN pos/neg (cluster not scored yet) count as 0.
-    (cluster_pos, cluster_neg: every cluster's scores, which the other rules read; unused here.)"""
+    (cluster_pos: unused here; the robust rule's reference.)"""
     dist_m = np.asarray(dist_m, dtype=np.float64)
     language = params.w_pos * np.nan_to_num(np.asarray(pos, dtype=np.float64), nan=0.0) \
         - params.w_neg * np.nan_to_num(np.asarray(neg, dtype=np.float64), nan=0.0)
@@ -92,8 +93,8 @@ def frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluste
 
 
 def robust_frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
-                           params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None,
-                           cluster_neg: np.ndarray | None = None) -> np.ndarray:
+                           params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None
+                           ) -> np.ndarray:
     """h(f) = trust bonus_m (draw(f) - w_neg / w_pos out(f)) - dist(f), for f's cluster if scored and within delta
     (draw = out = 0 for the other frontiers). draw in [0, 1] is its pos over the range of cluster_pos, the pos of
     every scored cluster (default: those of the frontiers'), 0 at the lowest and everywhere when they do not
@@ -113,27 +114,29 @@ def robust_frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray,
 
 
 def poll_agreement(pos: np.ndarray, neg: np.ndarray) -> float:
-    """How well the positive and the negative poll tell the same story over the scored clusters: minus the
-    correlation of pos and neg, clipped to [0, 1]. A model that knows says "search here" where it does not say
-    "avoid", so the two run opposite (1); polls that know nothing are unrelated (about 0), and ones that favour
-    the same clusters in both (a position bias) agree in nothing (0). 1 where there is nothing to disagree about
-    (fewer than two scored clusters, or either poll the same for all)."""
+    """How well the positive and the negative poll tell the same story over scored clusters: minus the correlation
+    of pos and neg, clipped to [0, 1]. A model that knows says "search here" where it does not say "avoid", so the
+    two run opposite (1); polls that know nothing are unrelated (about 0), and ones that favour the same clusters
+    in both (a position bias) agree in nothing (0). 1 where there is nothing to disagree about (fewer than two
+    scored clusters, or either poll the same for all); 0 from two alone, whose correlation is always +-1 whatever
+    the polls know."""
     pos, neg = np.asarray(pos, dtype=np.float64), np.asarray(neg, dtype=np.float64)
     both = np.isfinite(pos) & np.isfinite(neg)
     pos, neg = pos[both], neg[both]
     if pos.size < 2 or np.ptp(pos) == 0.0 or np.ptp(neg) == 0.0:
         return 1.0
+    if pos.size == 2:
+        return 0.0
     return float(np.clip(-np.corrcoef(pos, neg)[0, 1], 0.0, 1.0))
 
 
 def consensus_frontier_scores(dist_m: np.ndarray, pos: np.ndarray, neg: np.ndarray, cluster_dist_m: np.ndarray,
-                              params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None,
-                              cluster_neg: np.ndarray | None = None) -> np.ndarray:
-    """The robust rule with its trust scaled by poll_agreement over every scored cluster (default: the
-    frontiers'): the robot follows the scores only as far as the two polls agree."""
-    agreement = poll_agreement(pos if cluster_pos is None else cluster_pos, neg if cluster_neg is None else cluster_neg)
+                              params: ScoringParams = ScoringParams(), cluster_pos: np.ndarray | None = None
+                              ) -> np.ndarray:
+    """The robust rule with its trust scaled by params.agreement, the poll_agreement of every score of the episode
+    so far (scorebook.py): the robot follows the scores only as far as the two polls agree."""
     return robust_frontier_scores(dist_m, pos, neg, cluster_dist_m,
-                                  dataclasses.replace(params, trust=params.trust * agreement), cluster_pos)
+                                  dataclasses.replace(params, trust=params.trust * params.agreement), cluster_pos)
 
 
 # the rules that turn language scores into h(f), by PlannerSettings.rule
@@ -175,8 +178,7 @@ def choose_frontier(
         cluster_dist = np.where(reachable, np.sqrt(gap2[np.arange(n_frontiers), nearest]), np.inf)
         frontier_pos, frontier_neg = pos[nearest], neg[nearest]
     rule = RULES[params.rule]
-    h = np.where(reachable, rule(frontier_dist, frontier_pos, frontier_neg, cluster_dist, params, pos, neg),
-                 -np.inf)
+    h = np.where(reachable, rule(frontier_dist, frontier_pos, frontier_neg, cluster_dist, params, pos), -np.inf)
     index = int(np.argmax(h))  # first maximum: lower index wins ties
     cluster_index = int(nearest[index]) if cluster_dist[index] < params.delta_m else -1
     return FrontierChoice(

@@ -70,12 +70,13 @@ def test_the_first_differing_fields_are_named_and_the_rest_counted(record, tmp_p
 
 def test_run_bookkeeping_is_ignored(tmp_path, capsys, record):
     rows = [record_row("fbe", seed, wall_s=3.2, code_version="5b8a3cf1+changes", topology="processes",
-                       llm_cache_hits=4, llm_requests=7, llm_tokens=900, episode_id=f"gen-{seed}-s{seed}-e0~0a1b2c")
+                       llm_cache_hits=4, llm_requests=7, llm_tokens=900, episode_id=f"gen-{seed}-s{seed}-e0~0a1b2c",
+                       worker="tcp://127.0.0.1:40123")
             for seed in range(5)]
     code, out, _ = compare(capsys, record, write_run(tmp_path / "rerun", rows), "--methods", "fbe")
     assert code == 0, out
     assert set(IGNORED_FIELDS) == {"wall_s", "code_version", "topology", "llm_requests", "llm_tokens",
-                                   "llm_cache_hits"}
+                                   "llm_cache_hits", "worker"}
     assert differing_fields(record_row("fbe", 0), record_row("fbe", 0, wall_s=1.0)) == ()
 
 

@@ -92,3 +92,16 @@ def test_the_listing_names_each_keys_source_in_key_order_up_to_its_limit():
     assert [(r["key"], r["source"]) for r in rows] == [("a", "embedding"), ("b", "both"), ("c", "llm")]
     assert (rows[1]["pos"], rows[1]["neg"]) == pytest.approx((0.5, 0.5))
     assert [r["key"] for r in book.listing(llm_weight=0.5, limit=2)] == ["a", "b"]
+
+
+def test_the_episode_pools_every_scored_cluster_into_the_polls_agreement():
+    book = ScoreBook()
+    book.take(_answer("s1", ("a", 0.9, 0.1), ("b", 0.2, 0.8)))
+    assert book.poll_agreement(1.0) == 0.0  # two clusters: no evidence yet
+    # cluster b gained a label: its new key is one more answer of the same polls, which ran opposite again
+    book.take(_answer("s2", ("a", 0.9, 0.1), ("b|lamp", 0.4, 0.6)))
+    assert book.poll_agreement(1.0) == pytest.approx(1.0)
+    clusters = _clusters(("a", ("lamp",), 0.0, 0.0), ("b|lamp", ("bed", "lamp"), 1.0, 0.0))
+    assert book.cluster_scores(clusters, 1.0).agreement == pytest.approx(1.0)  # the planner's step gets it
+    book.take(_answer("s3", ("c", 0.7, 0.9), ("d", 0.1, 0.0)))  # polls that favour the same cluster
+    assert 0.0 <= book.poll_agreement(1.0) < 0.5

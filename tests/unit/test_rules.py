@@ -154,6 +154,7 @@ def test_polls_agree_as_far_as_pos_and_neg_run_opposite():
     assert np.mean(unrelated) < 0.15  # polls that know nothing are unrelated
     assert poll_agreement(np.array([0.3]), np.array([0.6])) == 1.0  # nothing to disagree about
     assert poll_agreement(np.array([0.3, 0.3, np.nan]), np.array([0.1, 0.9, 0.5])) == 1.0
+    assert poll_agreement(np.array([0.9, 0.1]), np.array([0.1, 0.9])) == 0.0  # two say nothing: always +-1
 
 
 @pytest.mark.parametrize("seed", range(20))
@@ -161,13 +162,13 @@ def test_consensus_follows_agreeing_polls_as_robust_does_and_disagreeing_ones_no
     rng = np.random.default_rng(300 + seed)
     dist, cluster_dist = _frontiers(rng, 12)
     dist[0] = rng.uniform(0.5, 30.0)
-    pos = rng.random(12)
-    agreeing = RULES["consensus"](dist, pos, 1.0 - pos, cluster_dist, CONSENSUS)
-    assert np.allclose(agreeing, robust_frontier_scores(dist, pos, 1.0 - pos, cluster_dist, ROBUST))
-    same = RULES["consensus"](dist, pos, pos, cluster_dist, CONSENSUS)  # agreement 0: FBE
-    assert int(np.argmax(same)) == int(np.argmax(-dist))
-    # whatever the scores, no unreachable frontier and no detour past the robust rule's bound
-    neg = rng.random(12)
-    chosen = int(np.argmax(RULES["consensus"](dist, pos, neg, cluster_dist, CONSENSUS)))
+    pos, neg = rng.random(12), rng.random(12)
+    agreeing = RULES["consensus"](dist, pos, neg, cluster_dist, CONSENSUS)
+    assert np.array_equal(agreeing, robust_frontier_scores(dist, pos, neg, cluster_dist, ROBUST))
+    none = RULES["consensus"](dist, pos, neg, cluster_dist, dataclasses.replace(CONSENSUS, agreement=0.0))
+    assert int(np.argmax(none)) == int(np.argmax(-dist))  # FBE's choice
+    # whatever the agreement, no unreachable frontier and no detour past the robust rule's bound
+    some = dataclasses.replace(CONSENSUS, agreement=float(rng.random()))
+    chosen = int(np.argmax(RULES["consensus"](dist, pos, neg, cluster_dist, some)))
     assert np.isfinite(dist[chosen])
     assert dist[chosen] <= np.min(dist) + CONSENSUS.robust_bonus_m * (1.0 + CONSENSUS.w_neg / CONSENSUS.w_pos)
