@@ -148,9 +148,9 @@ eval-curve: $(STAMP)
 	$(PY) -m lab.cli eval-curve --results $(foreach w,$(CURVE_WORLDS),runs/curve/$(w)) \
 		$(if $(CURVE_AUC_METHODS),--auc $(foreach w,$(CURVE_WORLDS),runs/curve/$(w)/auc.jsonl)) --out runs/curve
 
-# The rules' record (runs/eval/FINDINGS.md, "Planner rules"): the curve of the committed rows, both rules, the
+# The rules' record (runs/eval/FINDINGS.md, "Planner rules"): the curve of the committed rows, every rule, the
 # three worlds, on the episodes every method ran, into runs/eval/curve.{md,json,png}.
-CURVE_RECORD_METHODS = random,anti-oracle,oracle@auc0.7,oracle,embedding,random+robust,anti-oracle+robust,oracle@auc0.7+robust,oracle+robust,embedding+robust
+CURVE_RECORD_METHODS = random,anti-oracle,oracle@auc0.7,oracle,embedding,random+robust,anti-oracle+robust,oracle@auc0.7+robust,oracle+robust,embedding+robust,random+consensus,anti-oracle+consensus,oracle+consensus
 eval-rules-curve: $(STAMP)
 	$(PY) -m lab.cli eval-curve --out runs/eval --shared-episodes --methods $(CURVE_RECORD_METHODS) \
 		--results runs/eval/procedural runs/eval/rules-procedural runs/eval/gibson runs/eval/rules-gibson runs/eval/rich \
