@@ -150,7 +150,7 @@ eval-curve: $(STAMP)
 
 # The rules' record (runs/eval/FINDINGS.md, "Planner rules"): the curve of the committed rows, every rule, the
 # three worlds, on the episodes every method ran, into runs/eval/curve.{md,json,png}.
-CURVE_RECORD_METHODS = random,anti-oracle,oracle@auc0.7,oracle,embedding,random+robust,anti-oracle+robust,oracle@auc0.7+robust,oracle+robust,embedding+robust,random+consensus,anti-oracle+consensus,oracle+consensus
+CURVE_RECORD_METHODS = random,anti-oracle,oracle@auc0.7,oracle,embedding,random+robust,anti-oracle+robust,oracle@auc0.7+robust,oracle+robust,embedding+robust,random+consensus,anti-oracle+consensus,oracle@auc0.7+consensus,oracle+consensus,embedding+consensus
 eval-rules-curve: $(STAMP)
 	$(PY) -m lab.cli eval-curve --out runs/eval --shared-episodes --methods $(CURVE_RECORD_METHODS) \
 		--results runs/eval/procedural runs/eval/rules-procedural runs/eval/gibson runs/eval/rules-gibson runs/eval/rich \
