@@ -70,8 +70,12 @@ def build_chat_completion(body: dict[str, Any], script: Script) -> dict[str, Any
     seed = int(body.get("seed") or 0)
     # a reply may depend on the sample's own seed, as a real model's does: choice i of a request with seed s is
     # sample s + i, as sampling n choices runs on from one seed
-    replies = [script.reply(messages, seed + i) if callable(script.reply) and _takes_seed(script.reply)
-               else script.reply(messages) if callable(script.reply) else script.reply for i in range(n)]
+    if not callable(script.reply):
+        replies = [script.reply] * n
+    elif _takes_seed(script.reply):
+        replies = [script.reply(messages, seed + i) for i in range(n)]
+    else:  # once a choice: a script may answer differently each time
+        replies = [script.reply(messages) for _ in range(n)]
     wants_logprobs = bool(body.get("logprobs"))
     top_k = int(body.get("top_logprobs") or 0)
     choices = []

@@ -85,14 +85,14 @@ def run_on_cluster(address: str, methods: list[EvalMethod], jobs: list[EpisodeJo
             for index, (m, job) in enumerate(order)]
         for future in as_completed(futures):
             try:
-                row, worker = future.result()
-                _check_version(row, worker)
+                row = future.result()
+                _check_version(row)
             except Exception as exc:  # a task that raised, or was given up on after its workers kept dying
                 failures.append(f"{type(exc).__name__}: {exc}")
                 log.error("cluster episode failed", extra={"error": failures[-1][:500]})
                 continue
             results.append(row)
-            by_worker[worker] += 1
+            by_worker[row["worker"]] += 1
             progress.update(1)
     finally:
         progress.close()
@@ -115,9 +115,9 @@ def _check_workers(client) -> None:
         raise EvalError(f"workers run other code than this client ({ours}): {strangers}")
 
 
-def _check_version(row: dict[str, Any], worker: str) -> None:
+def _check_version(row: dict[str, Any]) -> None:
     if row.get("code_version") != code_version():  # a worker that joined after the start
-        raise EvalError(f"worker {worker} ran code {row.get('code_version')}, this client {code_version()}")
+        raise EvalError(f"worker {row['worker']} ran code {row.get('code_version')}, this client {code_version()}")
 
 
 def _token() -> str:
@@ -130,16 +130,15 @@ _open: dict[str, Any] = {}  # stack_key -> the MethodRunner open on this worker 
 _open_lock = threading.Lock()
 
 
-def run_episode_task(task: EpisodeTask) -> tuple[dict[str, Any], str]:
-    """Run one episode on this worker's stack for the task's method; (its row, this worker's address)."""
+def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
+    """Run one episode on this worker's stack for the task's method: its row, naming this worker."""
     from distributed import get_worker
 
     worker = get_worker()
     with _open_lock:  # a worker with several threads runs one episode at a time: they share its stack
         runner = _runner_for(task, Path(worker.local_directory))
         row = runner.run(task.job)
-    row["worker"] = worker.address
-    return row, worker.address
+    return {**row, "worker": worker.address}
 
 
 def _runner_for(task: EpisodeTask, scratch: Path):

@@ -199,14 +199,14 @@ class LlmService(ServiceShell):
             return
         self._follow_episode(robot, sighting.episode_id)
         robot.goal_in_map = True
-        waiting, running = robot.waiting, robot.running
-        robot.waiting = None
-        if running is not None:
-            self._cancel(running, "goal_in_map")
-        for job in (running, waiting):  # answered at once, all unscored, as the sets that come after
-            if job is not None:
-                self._count_set(job.robot_id, "goal_in_map")
-                self._publish(job, SetScores([], [], []), asked=False)
+        waiting, running, robot.waiting = robot.waiting, robot.running, None
+        # answered at once, all unscored, as the sets that come after; a set whose asking could not be cancelled
+        # any more is answered by its own scores (_finished)
+        if running is not None and self._cancel(running, "goal_in_map"):  # counted as cancelled_goal_in_map
+            self._answer_unasked(running)
+        if waiting is not None:
+            self._count_set(waiting.robot_id, "goal_in_map")
+            self._answer_unasked(waiting)
 
     def on_clusters(self, message: Clusters) -> None:
         robot = self._robot(message.robot_id)
@@ -223,7 +223,7 @@ class LlmService(ServiceShell):
                    clusters, [c.key for c in message.clusters])
         if robot.goal_in_map:  # answered at no cost, all unscored: a planner that waits for it goes on at once
             self._count_set(message.robot_id, "goal_in_map")
-            self._publish(job, SetScores([], [], []), asked=False)
+            self._answer_unasked(job)
             return
         if not clusters:
             self._publish(job, SetScores([], [], []))
@@ -301,13 +301,16 @@ class LlmService(ServiceShell):
         return LlmUsage(robot_id=query.robot_id, seq=query.seq, stamp_s=time.time(), episode_id=query.episode_id,
                         **counts)
 
-    def _cancel(self, job: _Job, why: str) -> None:
-        if job.future is not None and job.future.cancel():
+    def _cancel(self, job: _Job, why: str) -> bool:
+        """Cancel a set being asked; False when it has finished already (its answer is on its way)."""
+        cancelled = job.future is not None and job.future.cancel()
+        if cancelled:
             self._count_set(job.robot_id, f"cancelled_{why}")
             self._count_usage(job, sets_cancelled=1)
         robot = self.robots.get(job.robot_id)
         if robot is not None and robot.running is job:
             robot.running = None
+        return cancelled
 
     def _start(self, robot: _RobotQueue, job: _Job) -> None:
         robot.running = job
@@ -344,6 +347,10 @@ class LlmService(ServiceShell):
         if robot.running is None and robot.waiting is not None and self._spend(robot):
             waiting, robot.waiting = robot.waiting, None
             self._start(robot, waiting)
+
+    def _answer_unasked(self, job: _Job) -> None:
+        """The goal is in the map: every cluster unscored, at no cost, so a planner that waits goes on."""
+        self._publish(job, SetScores([], [], []), asked=False)
 
     def _publish(self, job: _Job, result: SetScores, asked: bool = True) -> None:
         """Publish an answer; `asked=False`: one given without asking (the goal is in the map), not a scored set."""

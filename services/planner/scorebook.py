@@ -119,9 +119,8 @@ class ScoreBook:
     def poll_agreement(self, llm_weight: float) -> float:
         """scoring.poll_agreement over every cluster scored this episode, those that have since gained a label
         included: each is one more answer of the same polls, so the evidence grows with the episode."""
-        remote, local = dict(self.scores), dict(self.local_scores)
-        keys = sorted(set(remote) | set(local))  # sorted: the same sums in the same order, every run
-        scored = [combined_scores(remote.get(k), local.get(k), llm_weight) for k in keys]
+        keys = sorted(self.scores.keys() | self.local_scores.keys())  # sorted: the same sums in the same order
+        scored = [combined_scores(self.scores.get(k), self.local_scores.get(k), llm_weight) for k in keys]
         scored = [s for s in scored if s is not None]
         if not scored:
             return 1.0

@@ -65,7 +65,7 @@ def llm_stack(scripted, tmp_path_factory) -> Stack:
         "LFG_LLM_BACKEND": "openai", "LFG_LLM_BASE_URL": scripted.base_url, "LFG_LLM_MODEL": "scripted",
         "LFG_LLM_N_SAMPLES": "3", "LFG_LLM_TIMEOUT_S": "0.5", "LFG_LLM_MAX_RETRIES": "1",
         "LFG_LLM_BACKOFF_S": "0.05", "LFG_LLM_MAX_RETRY_AFTER_S": "0.2", "LFG_LLM_CACHE_PATH": "",
-        "LFG_SIM_ACTION_TIMEOUT_S": "8", "LFG_LLM_ROBOTS": "itllm,other-robot,queue-robot,goal-robot"})
+        "LFG_SIM_ACTION_TIMEOUT_S": "8", "LFG_LLM_ROBOTS": "itllm,other-robot,queue-robot,goal-robot,sighted-robot"})
     with stack:
         stack.ensure(ALL_SERVICES, timeout_s=90)
         yield stack
@@ -256,3 +256,29 @@ def test_once_the_goal_is_in_the_map_no_more_sets_are_polled(llm_stack, llm_sess
     finally:
         sub.undeclare()
     assert [s.episode_id for s in got] == ["g-2"]  # the next episode is polled again
+
+
+def test_a_set_being_asked_when_the_goal_is_sighted_is_answered_once_and_counted_once(llm_stack, llm_session,
+                                                                                      scripted):
+    robot = "sighted-robot"
+    scripted.script = Script(delay_s=0.4, reply="Answer: 1")  # the set is still being asked at the sighting
+    got: list[Scores] = []
+    sub = llm_session.declare_subscriber(key_expr(robot, Stream.SCORES),
+                                         lambda s: got.append(decode(s.payload.to_bytes(), Scores)))
+
+    def outcomes() -> dict[str, float]:
+        return {o: metric(llm_stack, "llm", "lfg_llm_cluster_sets_total", robot=robot, outcome=o)
+                for o in ("goal_in_map", "cancelled_goal_in_map", "scored")}
+
+    try:
+        llm_session.put(key_expr(robot, Stream.CLUSTERS), encode(_cluster_set(robot, "s-1", 2, ("sink",))))
+        time.sleep(0.15)
+        llm_session.put(key_expr(robot, Stream.GOAL_SIGHTING), encode(GoalSighting(
+            robot_id=robot, seq=1, stamp_s=time.time(), episode_id="s-1", frame_id=3, category="bed",
+            points_xy=[[1.0, 2.0]])))
+        time.sleep(1.5)  # past the scripted reply: a set not really cancelled would be answered a second time
+    finally:
+        sub.undeclare()
+    counted = outcomes()
+    assert [(s.scores, s.unscored, s.llm_requests) for s in got] == [([], ["sink"], 0)], counted
+    assert counted == {"goal_in_map": 0.0, "cancelled_goal_in_map": 1.0, "scored": 0.0}

@@ -39,6 +39,12 @@ class SetScores:
     def unscored(self) -> list[str]:
         return [k for k, p, n in zip(self.keys, self.pos, self.neg) if p is None or n is None]
 
+    def count(self, reply: ChatReply) -> None:
+        """What one request cost."""
+        self.requests += 1
+        self.tokens += reply.total_tokens
+        self.prompt_tokens += reply.prompt_tokens
+
 
 @dataclass(frozen=True)
 class SamplingSettings:

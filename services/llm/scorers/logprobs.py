@@ -29,9 +29,7 @@ class LogprobScorer:
             if isinstance(reply, LlmError):
                 result.complete = False
                 continue
-            result.requests += 1
-            result.tokens += reply.total_tokens
-            result.prompt_tokens += reply.prompt_tokens
+            result.count(reply)
             candidates = reply.first_token_logprobs[0] if reply.first_token_logprobs else []
             p_yes = yes_probability(candidates)
             self.tools.count_reply("ok" if p_yes is not None else "no_yes_no")

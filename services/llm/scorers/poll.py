@@ -41,9 +41,7 @@ class PollScorer:
                 if isinstance(reply, LlmError):
                     result.complete = False
                 else:
-                    result.requests += 1
-                    result.tokens += reply.total_tokens
-                    result.prompt_tokens += reply.prompt_tokens
+                    result.count(reply)
             fractions[polarity] = self._fractions(polarity, texts, shifts, n, result)
         pos = fractions.get("positive")
         neg = fractions["negative"] if "negative" in fractions else [0.0] * n  # only-positive asks none
